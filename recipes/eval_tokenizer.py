@@ -5,8 +5,8 @@
     python recipes/eval_tokenizer.py --dataset outputs/glove --output-dir outputs/eval_glove --steps 800
 
 Rows, all at 10 bits per 1-s chunk (5 tokens x 2 bits for VQ-ACE) except where noted:
-VQ-ACE (conditional), VQ-ACE unconditional, k-means on chunks relative to q_t (1024 centroids, or n_train/2 when
-there are fewer than 2048 training windows), PCA with uniformly quantised coefficients, a FAST-style DCT truncation,
+VQ-ACE (conditional), VQ-ACE unconditional, VQ-ACE with one codebook per token position, k-means on chunks
+relative to q_t (1024 centroids, or n_train/2 when there are fewer than 2048 training windows), PCA with uniformly quantised coefficients, a FAST-style DCT truncation,
 the continuous VAE (not bit-limited; reported beside) and "hold q_t" (predict no motion, 0 bits). Every codec is
 fitted on the training episodes and scored on every window of the validation episodes: the split comes from the
 ``--checkpoint``'s training record when one is given, else a fresh episode split (seed ``--split-seed``) that the
@@ -40,6 +40,8 @@ PROG = "eval_tokenizer"
 VARIANTS = {  # name -> (TrainConfig fields, checkpoint flag)
     "VQ-ACE": ({"conditional": True, "quantizer": "ema_vq"}, "checkpoint"),
     "VQ-ACE unconditional": ({"conditional": False, "quantizer": "ema_vq"}, "unconditional_checkpoint"),
+    "VQ-ACE per-token codebooks": ({"conditional": True, "quantizer": "ema_vq",
+                                    "model": {"codebook_per_token": True}}, "per_token_checkpoint"),
     "VQ-ACE continuous (VAE)": ({"conditional": True, "quantizer": "vae"}, "vae_checkpoint"),
 }
 
@@ -50,6 +52,7 @@ def parse_args(argv):
     p.add_argument("--output-dir", type=Path, default=Path("outputs/eval"))
     p.add_argument("--checkpoint", help="trained conditional VQ-ACE (folder or hub id); its split is used")
     p.add_argument("--unconditional-checkpoint", help="trained unconditional VQ-ACE")
+    p.add_argument("--per-token-checkpoint", help="trained VQ-ACE with one codebook per token position")
     p.add_argument("--vae-checkpoint", help="trained continuous VAE variant")
     p.add_argument("--preset", default="small", choices=sorted(PRESETS), help="for variants trained here")
     p.add_argument("--steps", type=int, help="training steps of variants trained here (default: the preset's)")
@@ -82,7 +85,9 @@ class TokenizerCodec:
         c = self.model.config
         if not c.is_discrete:
             return f"{c.num_tokens} continuous latents of dim {c.latent_dim} (not bit-limited)"
-        return f"{c.num_tokens} tokens x log2({c.codebook_size}) bits, {c.n_layers} layers, d_model {c.d_model}"
+        books = f", one codebook per token" if c.codebook_per_token else ""
+        return (f"{c.num_tokens} tokens x log2({c.codebook_size}) bits{books}, {c.n_layers} layers, "
+                f"d_model {c.d_model}")
 
 
 def checkpoint_split(path: str) -> dict | None:
@@ -94,7 +99,7 @@ def checkpoint_split(path: str) -> dict | None:
 
 
 def resolve_split(args, table) -> tuple[dict, str]:
-    for flag in ("checkpoint", "unconditional_checkpoint", "vae_checkpoint"):
+    for flag in ("checkpoint", "unconditional_checkpoint", "per_token_checkpoint", "vae_checkpoint"):
         path = getattr(args, flag)
         if path and (split := checkpoint_split(path)):
             return {"train": sorted(split["train"]), "val": sorted(split["val"])}, f"from {path}"

@@ -62,14 +62,17 @@ def test_roundtrip_identical_outputs(trained, tmp_path):
     assert card.startswith("---\n") and "library_name: vqace" in card
 
 
-@pytest.mark.parametrize("quantizer", ["fsq", "rvq", "vae"])
-def test_roundtrip_other_bottlenecks(quantizer, tmp_path):
+@pytest.mark.parametrize("bottleneck", [{"quantizer": "fsq"}, {"quantizer": "rvq"}, {"quantizer": "vae"},
+                                        {"codebook_per_token": True}], ids=["fsq", "rvq", "vae", "per_token"])
+def test_roundtrip_other_bottlenecks(bottleneck, tmp_path):
     torch.manual_seed(1)
-    m = VQACETokenizer(VQACEConfig.small(quantizer=quantizer)).eval()
-    m.save_pretrained(tmp_path)
-    loaded = VQACETokenizer.from_pretrained(tmp_path)
+    m = VQACETokenizer(VQACEConfig.small(**bottleneck)).train()
     q = torch.rand(3, 11)
     chunk = q[:, None] + 0.1 * torch.randn(3, 50, 11)
+    m({keys.Q: q, keys.ACTION_CHUNK: chunk})  # fills an EMA codebook from data
+    m.eval()
+    m.save_pretrained(tmp_path)
+    loaded = VQACETokenizer.from_pretrained(tmp_path)
     assert torch.equal(m.reconstruct(q, chunk), loaded.reconstruct(q, chunk))
 
 

@@ -13,7 +13,7 @@ from vqace.errors import InputError, ShapeError
 from vqace.hand import joints
 from vqace.policies.vqace import VQACEConfig, VQACETokenizer
 from vqace.policies.vqace.modeling_vqace import dropout_mask, layer_forward, time_mask
-from vqace.policies.vqace.quantizers import EMAVectorQuantizer
+from vqace.policies.vqace.quantizers import EMAVectorQuantizer, PerTokenVQ
 
 A = joints.NUM_JOINTS
 
@@ -55,7 +55,7 @@ def test_config_paper_defaults_and_roundtrip():
 @pytest.mark.parametrize("field,value", [
     ("chunk_size", 0), ("n_heads", 3), ("dropout", 1.5), ("ema_decay", 1.0), ("quantizer", "kmeans"),
     ("joint_names", ["a", "b"]), ("ctrlrange", [[1.0, 0.0]] * 11), ("fsq_levels", [3, 3]), ("conditional", "yes"),
-    ("format_version", 99), ("codebook_size", 1), ("attention_dropout", 1.0),
+    ("format_version", 99), ("codebook_size", 1), ("attention_dropout", 1.0), ("codebook_per_token", "yes"),
 ])
 def test_config_validation_names_the_field(field, value):
     kw = {field: value}
@@ -65,15 +65,23 @@ def test_config_validation_names_the_field(field, value):
         VQACEConfig(**kw)
 
 
+def test_codebook_per_token_needs_ema_vq():
+    with pytest.raises(InputError, match=r"VQACEConfig\.codebook_per_token: applies to quantizer 'ema_vq' only"):
+        VQACEConfig(quantizer="fsq", codebook_per_token=True)
+
+
 def test_config_unknown_field():
     with pytest.raises(InputError, match="unknown config field 'n_layer'"):
         VQACEConfig.from_dict({"n_layer": 3}, where="cfg.json")
 
 
 # ---------------------------------------------------------------- shapes and normalisation
-@pytest.mark.parametrize("quantizer", ["ema_vq", "fsq", "rvq"])
-def test_encode_decode_shapes(quantizer):
-    m = tiny(quantizer=quantizer).eval()
+BOTTLENECKS = [{"quantizer": "ema_vq"}, {"quantizer": "fsq"}, {"quantizer": "rvq"}, {"codebook_per_token": True}]
+
+
+@pytest.mark.parametrize("bottleneck", BOTTLENECKS, ids=["ema_vq", "fsq", "rvq", "per_token"])
+def test_encode_decode_shapes(bottleneck):
+    m = tiny(**bottleneck).eval()
     q, a = synthetic(6, m.config)
     idx = m.encode(q, a)
     assert idx.shape == (6, 5) and idx.dtype == torch.long
@@ -190,9 +198,9 @@ def test_decode_short_equals_padded_decode():
     assert m.decode_short(q, index, num_steps=20).shape == (5, 20, A)
 
 
-@pytest.mark.parametrize("quantizer", ["ema_vq", "fsq", "rvq"])
-def test_decode_of_encode_equals_eval_reconstruction(quantizer):
-    m = tiny(quantizer=quantizer)
+@pytest.mark.parametrize("bottleneck", BOTTLENECKS, ids=["ema_vq", "fsq", "rvq", "per_token"])
+def test_decode_of_encode_equals_eval_reconstruction(bottleneck):
+    m = tiny(**bottleneck)
     q, a = synthetic(8, m.config)
     m.train()
     m({keys.Q: q, keys.ACTION_CHUNK: a})  # one training forward: initialises the codebook from data
@@ -247,8 +255,10 @@ def test_forward_metrics_and_mask():
     l_a, _ = m({keys.Q: q, keys.ACTION_CHUNK: a, keys.CHUNK_MASK: mask})
     l_b, _ = m({keys.Q: q, keys.ACTION_CHUNK: a2, keys.CHUNK_MASK: mask})
     assert torch.isclose(l_a, l_b)
-    pred = m.reconstruct(q, a)
-    assert math.isclose(float(l_a.detach()) - 0.1 * m({keys.Q: q, keys.ACTION_CHUNK: a})[1]["commit"],
+    held = a.clone()
+    held[:, 30:] = a[:, 29:30]  # what the encoder sees: the last valid action held
+    pred = m.reconstruct(q, held)
+    assert math.isclose(float(l_a.detach()) - 0.1 * m({keys.Q: q, keys.ACTION_CHUNK: held})[1]["commit"],
                         float((pred - a)[:, :30].abs().mean()), rel_tol=1e-4)
 
 
@@ -285,6 +295,24 @@ def test_dead_code_is_replaced_by_farthest_input():
             assert torch.allclose(vq.embed[3], torch.tensor([100.0, 100.0]), atol=0.1)  # only smoothing moves it
     assert torch.allclose(vq.embed[3], torch.tensor([3.0, 3.0]))
     assert int(vq.steps_unused[3]) == 0
+
+
+def test_per_token_codebooks_fit_their_own_position():
+    """Position k's codes follow position k's latents only, and index i of token k reads codebook k."""
+    torch.manual_seed(0)
+    vq = PerTokenVQ(3, 2, 4, decay=0.5, dead_code_steps=0).train()
+    centre = torch.tensor([[10.0, 0.0], [-10.0, 0.0], [0.0, 10.0]])  # (M, D): each position's latents sit apart
+    for _ in range(20):
+        vq(centre + 0.5 * torch.randn(64, 3, 2))
+    for k in range(3):
+        assert (vq.codebooks[k].embed - centre[k]).norm(dim=-1).max() < 2.0  # all four codes near their centre
+    idx = torch.tensor([[0, 1, 2], [3, 3, 3]])
+    z = vq.lookup(idx)
+    assert z.shape == (2, 3, 2) and vq.embed.shape == (3, 4, 2)
+    assert all(torch.equal(z[b, k], vq.codebooks[k].embed[idx[b, k]]) for b in range(2) for k in range(3))
+    assert torch.equal(vq.quantize(z)[1], idx)  # a code is its own nearest code
+    with pytest.raises(ValueError, match="expected 3 tokens"):
+        vq(torch.zeros(4, 5, 2))
 
 
 def test_straight_through_gradient():
@@ -384,6 +412,37 @@ def _train(m: VQACETokenizer, steps: int, batch: int = 32) -> None:
         opt.zero_grad()
         loss.backward()
         opt.step()
+
+
+def test_latent_positions_start_apart():
+    """At init the five encoder latents of a chunk differ from each other as much as across chunks, and the decoder
+    sees the positions apart: with GPT-style 0.02 position inits they were near copies and training settled on
+    constant token sequences (docs/results.md, "Token collapse")."""
+    for cfg in (VQACEConfig.small(), VQACEConfig.paper()):
+        torch.manual_seed(0)
+        m = VQACETokenizer(cfg).eval()
+        q, a = synthetic(64, cfg)
+        with torch.no_grad():
+            h = m._encode_latents(m.normalize(q), m.normalize(a))  # (B, 5, D)
+        between = ((h[:, 1:] - h[:, :1]).norm(dim=-1) / h[:, :1].norm(dim=-1)).mean()
+        across = ((h - h.mean(0)).norm(dim=-1) / h.norm(dim=-1)).mean()
+        assert between > 0.5 and across > 0.05, (float(between), float(across))
+        pe = m.dec_latent_pe.detach()
+        assert torch.cdist(pe, pe).add(torch.eye(cfg.num_tokens) * 1e9).min() > 0.5 * pe.norm(dim=-1).mean()
+
+
+@pytest.mark.slow
+def test_demo_sized_training_uses_many_token_sequences(tmp_path):
+    """The `make demo` run (small preset, 1000 steps, the 8 synthetic recordings): many distinct 5-token sequences
+    on the validation episodes, not a handful of constant ones, and a clear margin over holding q_t."""
+    from vqace.demo import convert_stage
+    from vqace.policies.vqace.training import TrainConfig, train
+
+    convert_stage(tmp_path)
+    res = train(TrainConfig(dataset=str(tmp_path / "dataset"), output_dir=str(tmp_path / "tok"), checkpoint_every=0))
+    mt = res.metrics
+    assert mt["distinct_sequences"] >= 30, mt
+    assert mt["val_l1"] < 0.7 * mt["hold_l1"], mt
 
 
 def test_short_training_beats_hold_baseline():

@@ -49,6 +49,13 @@ def test_short_decoder_export(tok, tmp_path):
     assert abs(out - tok.decode_short(q, index).numpy()).max() < 1e-4
 
 
+def test_per_token_codebook_decoder_export(tmp_path):
+    torch.manual_seed(2)
+    m = VQACETokenizer(VQACEConfig.small(codebook_per_token=True)).eval()
+    path = export_decoder(m, tmp_path / "decoder.onnx")
+    assert check_onnx_decoder(m, path, batch_sizes=(1, 7)) < 1e-4
+
+
 def test_vae_has_no_token_decoder(tmp_path):
     vae = VQACETokenizer(VQACEConfig.small(quantizer="vae"))
     with pytest.raises(ValueError, match="VAE"):

@@ -54,6 +54,8 @@ class VQACEConfig:
         encoder_causal: Time-causal encoder; then latent k gets time k * n / m in both encoder and decoder.
         decoder_causal: Time-causal decoder: output step t never depends on inputs of later steps.
         quantizer: ``"ema_vq"`` (paper), ``"vae"`` (continuous ablation, KL loss), ``"fsq"`` or ``"rvq"``.
+        codebook_per_token: ``ema_vq`` only: one codebook of ``codebook_size`` codes per token position instead of
+            the paper's one codebook shared by all tokens (same bits per chunk; see docs/tokenizer.md).
         kl_weight: Weight of the KL term (``vae``), KL summed over tokens and dims, averaged over the batch.
         fsq_levels: Levels per FSQ dimension (``fsq``); ``prod`` must equal ``codebook_size``.
         rvq_depth: Residual VQ stages (``rvq``); each stage has ``codebook_size ** (1 / rvq_depth)`` codes.
@@ -82,6 +84,7 @@ class VQACEConfig:
     encoder_causal: bool = False
     decoder_causal: bool = True
     quantizer: str = "ema_vq"
+    codebook_per_token: bool = False
     kl_weight: float = 1e-3
     fsq_levels: list[int] = field(default_factory=lambda: [2, 2])
     rvq_depth: int = 2
@@ -100,7 +103,7 @@ class VQACEConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 fail(name, "must be a positive integer")
-        for name in ("conditional", "encoder_causal", "decoder_causal"):
+        for name in ("conditional", "encoder_causal", "decoder_causal", "codebook_per_token"):
             if not isinstance(getattr(self, name), bool):
                 fail(name, "must be true or false")
         for name in ("dropout", "commitment_weight", "kl_weight", "laplace_eps", "fps"):
@@ -129,6 +132,8 @@ class VQACEConfig:
             fail("format_version", f"is newer than this vqace understands ({FORMAT_VERSION}); upgrade vqace")
         if self.quantizer not in QUANTIZERS:
             fail("quantizer", f"must be one of {list(QUANTIZERS)}")
+        if self.codebook_per_token and self.quantizer != "ema_vq":
+            fail("codebook_per_token", f"applies to quantizer 'ema_vq' only (quantizer is {self.quantizer!r})")
         if self.quantizer in ("ema_vq", "rvq") and self.codebook_size < 2:
             fail("codebook_size", "must be >= 2")
         if self.quantizer == "fsq":

@@ -186,7 +186,13 @@ class VQACETokenizer(nn.Module):
         self.enc_q = nn.Linear(a, d) if cfg.conditional else None
         self.enc_action = nn.Linear(a, d)
         self.register_buffer("enc_pe", sinusoidal_embedding(n, d), persistent=False)  # (n, d)
-        self.enc_queries = nn.Parameter(torch.randn(m, d) * 0.02)  # (m, d)
+        # The position embeddings that tell the five latent tokens apart start at N(0, 1) (nn.Embedding's
+        # default, which the authors' ACT-based code uses) on both sides of the bottleneck. At GPT-style std 0.02
+        # the encoder's five query outputs come out as near copies (0.6-0.9 % apart), the decoder cannot tell
+        # the latents apart, and training settles on constant sequences (k, k, k, k, k): about 2 of the 10 bits
+        # (docs/results.md, "Token collapse"). The decoder's 50 step queries stay at 0.02: at N(0, 1) they
+        # drown the latents and nothing is learned.
+        self.enc_queries = nn.Parameter(torch.randn(m, d))  # (m, d)
         self.encoder = _stack(cfg)
         head = cfg.latent_dim * (2 if cfg.quantizer == "vae" else 1)
         self.enc_out = nn.Linear(d, head)
@@ -194,7 +200,7 @@ class VQACETokenizer(nn.Module):
         # decoder: [q_t | Linear(z_k) + PE_k | n queries] -> actions
         self.dec_q = nn.Linear(a, d) if cfg.conditional else None
         self.dec_latent = nn.Linear(cfg.latent_dim, d)
-        self.dec_latent_pe = nn.Parameter(torch.randn(m, d) * 0.02)  # (m, d)
+        self.dec_latent_pe = nn.Parameter(torch.randn(m, d))  # (m, d), N(0, 1) as enc_queries
         self.dec_queries = nn.Parameter(torch.randn(n, d) * 0.02)  # (n, d)
         self.decoder = _stack(cfg)
         self.dec_out = nn.Linear(d, a)

@@ -161,6 +161,52 @@ class EMAVectorQuantizer(nn.Module):
         return F.embedding(indices, self.embed)
 
 
+class PerTokenVQ(nn.Module):
+    """One :class:`EMAVectorQuantizer` per token position instead of one codebook shared by all tokens.
+
+    Token k's index still takes ``codebook_size`` values (the same bits per chunk), but the k-th codes live in
+    their own codebook, fitted by EMA to the latents of position k only. With one shared codebook the five
+    positions must split the latent space into the same four cells; here each position places its own four.
+
+    Args:
+        num_tokens: Token positions M.
+        dim / codebook_size / **vq_kwargs: As :class:`EMAVectorQuantizer`, for every position.
+    """
+
+    def __init__(self, num_tokens: int, dim: int, codebook_size: int, **vq_kwargs) -> None:
+        super().__init__()
+        self.dim, self.codebook_size, self.num_tokens = dim, codebook_size, num_tokens
+        self.codebooks = nn.ModuleList(EMAVectorQuantizer(dim, codebook_size, **vq_kwargs)
+                                       for _ in range(num_tokens))
+
+    @property
+    def embed(self) -> Tensor:
+        """(M, K, D) the codes of every position."""
+        return torch.stack([vq.embed for vq in self.codebooks])
+
+    def _check(self, z: Tensor) -> None:
+        if z.shape[1] != self.num_tokens:
+            raise ValueError(f"PerTokenVQ: expected {self.num_tokens} tokens, got shape {tuple(z.shape)}")
+
+    def quantize(self, z: Tensor) -> tuple[Tensor, Tensor]:
+        """Nearest codes without any update: z (B, M, D) -> (z_q (B, M, D), indices (B, M))."""
+        self._check(z)
+        parts = [vq.quantize(z[:, k: k + 1]) for k, vq in enumerate(self.codebooks)]
+        return torch.cat([p[0] for p in parts], 1), torch.cat([p[1] for p in parts], 1)
+
+    def forward(self, z: Tensor) -> tuple[Tensor, Tensor, dict[str, Tensor]]:
+        """z (B, M, D) -> z_q (B, M, D), indices (B, M), aux (commit, loss, and the mean over positions of each
+        position's code perplexity and usage)."""
+        self._check(z)
+        parts = [vq(z[:, k: k + 1]) for k, vq in enumerate(self.codebooks)]
+        aux = {key: torch.stack([p[2][key] for p in parts]).mean() for key in parts[0][2]}
+        return torch.cat([p[0] for p in parts], 1), torch.cat([p[1] for p in parts], 1), aux
+
+    def lookup(self, indices: Tensor) -> Tensor:
+        """indices (B, M) int64 -> codes (B, M, D), index k read from position k's codebook."""
+        return torch.cat([vq.lookup(indices[:, k: k + 1]) for k, vq in enumerate(self.codebooks)], 1)
+
+
 class FSQ(nn.Module):
     """Finite scalar quantisation (Mentzer et al. 2023): project to len(levels) dims, bound, round, project back.
 
@@ -290,6 +336,8 @@ def build_quantizer(config) -> nn.Module:
     """The bottleneck a :class:`VQACEConfig` asks for."""
     kw = dict(decay=config.ema_decay, eps=config.laplace_eps, commitment_weight=config.commitment_weight,
               dead_code_steps=config.dead_code_steps)
+    if config.quantizer == "ema_vq" and config.codebook_per_token:
+        return PerTokenVQ(config.num_tokens, config.latent_dim, config.codebook_size, **kw)
     if config.quantizer == "ema_vq":
         return EMAVectorQuantizer(config.latent_dim, config.codebook_size, **kw)
     if config.quantizer == "rvq":

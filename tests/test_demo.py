@@ -10,6 +10,7 @@ def test_demo_converts_then_trains_and_reports_hold_baseline(tmp_path, capsys):
     assert main(["--out", str(out), "--recordings", "3", "--seconds", "4", "--steps", "8"]) == 0
     printed = capsys.readouterr().out
     assert "LeRobot dataset at" in printed and "hold q_t" in printed and "validation L1" in printed
+    assert "distinct 5-token sequences" in printed
     info = json.loads((out / "dataset" / "meta" / "info.json").read_text())
     assert info["total_episodes"] == 3 and info["fps"] == 50
     model = out / "tokenizer" / "model"

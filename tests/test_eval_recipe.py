@@ -32,9 +32,9 @@ def test_eval_trains_variants_and_compares_at_equal_bits(synthetic_dataset, tmp_
     assert rc == 0
     res = json.loads((out / "results.json").read_text())
     rows = {r["method"]: r for r in res["rows"]}
-    assert set(rows) == {"VQ-ACE", "VQ-ACE unconditional", "VQ-ACE continuous (VAE)", "k-means", "PCA",
-                         "DCT (FAST-style)", "hold q_t"}
-    for name in ("VQ-ACE", "VQ-ACE unconditional", "PCA", "DCT (FAST-style)"):
+    assert set(rows) == {"VQ-ACE", "VQ-ACE unconditional", "VQ-ACE per-token codebooks", "VQ-ACE continuous (VAE)",
+                         "k-means", "PCA", "DCT (FAST-style)", "hold q_t"}
+    for name in ("VQ-ACE", "VQ-ACE unconditional", "VQ-ACE per-token codebooks", "PCA", "DCT (FAST-style)"):
         assert rows[name]["bits"] == 10.0, name
     assert rows["VQ-ACE continuous (VAE)"]["bits"] is None and rows["hold q_t"]["bits"] == 0.0
     # few training windows: k-means falls back to n_train/2 centroids and says so
@@ -42,9 +42,12 @@ def test_eval_trains_variants_and_compares_at_equal_bits(synthetic_dataset, tmp_
     assert n_train < 2048 and f"n_train/2 = {n_train // 2}" in rows["k-means"]["notes"]
     assert rows["k-means"]["bits"] == pytest.approx(torch.tensor(n_train // 2).log2().item())
     # the held-out episodes are the ones every variant trained without
-    for slug in ("vqace", "vqace_unconditional", "vqace_continuous_vae"):
+    for slug in ("vqace", "vqace_unconditional", "vqace_pertoken_codebooks", "vqace_continuous_vae"):
         extra = json.loads((out / "models" / slug / "model" / "training.json").read_text())
         assert extra["split"] == res["split"]
+    per_token = json.loads((out / "models" / "vqace_pertoken_codebooks" / "model" / "config.json").read_text())
+    assert per_token["codebook_per_token"] is True
+    assert "one codebook per token" in rows["VQ-ACE per-token codebooks"]["notes"]
     assert all(r["l1"] <= r["max_err"] for r in rows.values())
     assert rows["PCA"]["l1"] < rows["hold q_t"]["l1"]
     assert 1 <= rows["VQ-ACE"]["distinct_codes"] <= min(1024, res["val_windows"])
@@ -64,7 +67,7 @@ def test_eval_reuses_a_checkpoint_and_its_split(synthetic_dataset, tmp_path):
     out = tmp_path / "eval"
     rc = eval_tokenizer.main(["--dataset", str(synthetic_dataset), "--output-dir", str(out), "--checkpoint",
                               str(run.model_dir), "--skip-variants", "VQ-ACE unconditional",
-                              "VQ-ACE continuous (VAE)", "--plot-seconds", "1"])
+                              "VQ-ACE per-token codebooks", "VQ-ACE continuous (VAE)", "--plot-seconds", "1"])
     assert rc == 0
     res = json.loads((out / "results.json").read_text())
     assert res["split"] == split and res["split_source"].startswith("from ")
@@ -72,5 +75,5 @@ def test_eval_reuses_a_checkpoint_and_its_split(synthetic_dataset, tmp_path):
                               steps=5), split={"train": [1, 2, 3], "val": [0]})
     rc = eval_tokenizer.main(["--dataset", str(synthetic_dataset), "--output-dir", str(out), "--checkpoint",
                               str(run.model_dir), "--vae-checkpoint", str(other.model_dir), "--skip-variants",
-                              "VQ-ACE unconditional"])
+                              "VQ-ACE unconditional", "VQ-ACE per-token codebooks"])
     assert rc == 2  # a variant scored on other held-out episodes would not be comparable

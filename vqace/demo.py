@@ -112,6 +112,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"demo stage 2 done in {time.perf_counter() - start:.0f} s ({s['steps']} steps): tokenizer at {s['model_dir']}")
     print(f"  validation L1 {s['val_l1']:.4f} rad  vs  hold q_t (predict no motion) {s['hold_l1']:.4f} rad"
           f"  [held-out episodes {s['split']['val']}]")
+    if s.get("distinct_sequences") is not None:
+        print(f"  the validation chunks use {s['distinct_sequences']} distinct 5-token sequences (of 1024)")
     print(f"  load it with: VQACETokenizer.from_pretrained('{s['model_dir']}')")
     return 0
 

@@ -362,7 +362,8 @@ class TrainResult:
     def summary(self) -> dict[str, Any]:
         return {"val_l1": self.metrics.get("val_l1"), "val_max_err": self.metrics.get("val_max_err"),
                 "hold_l1": self.metrics.get("hold_l1"), "perplexity": self.metrics.get("perplexity"),
-                "usage": self.metrics.get("usage"), "steps": self.steps, "seconds": round(self.seconds, 1),
+                "usage": self.metrics.get("usage"), "distinct_sequences": self.metrics.get("distinct_sequences"),
+                "steps": self.steps, "seconds": round(self.seconds, 1),
                 "data_frac": round(self.data_frac, 4), "split": self.split,
                 "model_dir": str(self.model_dir) if self.model_dir else None}  # fmt: skip
 
@@ -551,8 +552,8 @@ def train_stage(dataset_root: str | Path, out_dir: str | Path, *,
         **overrides: :class:`TrainConfig` fields (e.g. ``steps=300``).
 
     Returns:
-        {"val_l1", "hold_l1", "val_max_err", "perplexity", "usage", "steps", "seconds", "data_frac", "split",
-        "model_dir"}: validation L1 of the tokenizer next to the "hold q_t" baseline (predict no motion).
+        {"val_l1", "hold_l1", "val_max_err", "perplexity", "usage", "distinct_sequences", "steps", "seconds",
+        "data_frac", "split", "model_dir"}: validation L1 of the tokenizer next to the "hold q_t" baseline (predict no motion).
     """
     cfg = TrainConfig(**{"dataset": str(dataset_root), "output_dir": str(out_dir), "preset": "small", **overrides})
     return train(cfg, progress=progress).summary()

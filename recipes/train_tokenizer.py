@@ -47,6 +47,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--log-every", type=int)
     p.add_argument("--quantizer", choices=QUANTIZER_CHOICES)
     p.add_argument("--unconditional", action="store_true", help="the paper's ablation without q_t")
+    p.add_argument("--codebook-per-token", action="store_true",
+                   help="ema_vq: one 4-code codebook per token position instead of one shared (beyond the paper)")
     p.add_argument("--no-slowdown", action="store_true", help="switch off the 0.5-1x slow-down augmentation")
     p.add_argument("--q-noise-std", type=float, help="q_t noise std in rad (0 switches it off)")
     p.add_argument("--val-fraction", type=float, help="share of episodes held out for validation")
@@ -76,6 +78,8 @@ def build_config(args: argparse.Namespace) -> TrainConfig:
     fields.update({k: v for k, v in flags.items() if v is not None})
     if args.unconditional:
         fields["conditional"] = False
+    if args.codebook_per_token:
+        fields["model"] = {**(fields.get("model") or {}), "codebook_per_token": True}
     if args.no_slowdown:
         fields["slowdown"] = False
     if args.resume:

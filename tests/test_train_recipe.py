@@ -52,11 +52,23 @@ def test_recipe_writes_metrics_split_and_a_loadable_model(synthetic_dataset, tmp
     assert model.config.n_layers == 1 and model.config.d_model == 16
 
 
-@pytest.mark.parametrize("quantizer", ["ema_vq", "vae"])
+def test_codebook_per_token_flag(synthetic_dataset, tmp_path):
+    out = tmp_path / "run"
+    rc = train_tokenizer.main(["--dataset", str(synthetic_dataset), "--output-dir", str(out), "--preset", "tiny",
+                               "--steps", "4", "--codebook-per-token"])
+    assert rc == 0
+    model = VQACETokenizer.from_pretrained(out / "model")
+    assert model.config.codebook_per_token and model.quantizer.embed.shape == (5, 4, model.config.latent_dim)
+
+
+@pytest.mark.parametrize("quantizer", ["ema_vq", "vae", "per_token"])
 def test_resume_gives_the_same_loss_curve(table, tmp_path, quantizer):
     """N steps straight == N/2 steps (then interrupted later) + --resume: identical loss values and weights."""
+    model = {"dropout": 0.1}  # dropout and VAE noise exercise RNG state
+    if quantizer == "per_token":  # five EMA codebooks, each with its own statistics in the checkpoint
+        quantizer, model = "ema_vq", {**model, "codebook_per_token": True}
     common = dict(dataset=table.source, preset="tiny", steps=12, log_every=1, eval_every=6, checkpoint_every=6,
-                  quantizer=quantizer, model={"dropout": 0.1}, seed=3)  # dropout and VAE noise exercise RNG state
+                  quantizer=quantizer, model=model, seed=3)
     straight = train(TrainConfig(output_dir=str(tmp_path / "a"), **common), table=table)
     # interrupted at step 8: the checkpoint is at 6, so steps 7-8 are redone after the resume
     part = train(TrainConfig(output_dir=str(tmp_path / "b"), **common), table=table, stop_after=8)

@@ -74,6 +74,8 @@ def test_roundtrip_other_bottlenecks(bottleneck, tmp_path):
     m.save_pretrained(tmp_path)
     loaded = VQACETokenizer.from_pretrained(tmp_path)
     assert torch.equal(m.reconstruct(q, chunk), loaded.reconstruct(q, chunk))
+    if bottleneck.get("codebook_per_token"):
+        assert loaded.config.codebook_per_token and "one codebook per token" in (tmp_path / "README.md").read_text()
 
 
 def _populate_cache(cache: Path, repo_id: str, src: Path, commit: str = "a" * 40) -> None:

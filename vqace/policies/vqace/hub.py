@@ -61,7 +61,9 @@ def model_card(model: VQACETokenizer, extra: dict | None = None, repo_id: str | 
         front += ["datasets:", f"- {dataset}"]
     front.append("---")
     name = repo_id or "path/to/checkpoint"
-    kind = {"ema_vq": "EMA vector quantiser (the paper's)", "vae": "continuous VAE (the paper's ablation)",
+    ema = ("EMA vector quantiser, one codebook per token position" if cfg.codebook_per_token
+           else "EMA vector quantiser (the paper's)")
+    kind = {"ema_vq": ema, "vae": "continuous VAE (the paper's ablation)",
             "fsq": f"finite scalar quantisation, levels {cfg.fsq_levels}",
             "rvq": f"residual VQ, {cfg.rvq_depth} stages of {cfg.rvq_codebook_size} codes"}[cfg.quantizer]
     bits = "continuous latents" if not cfg.is_discrete else f"{cfg.bits_per_chunk:g} bits per chunk"

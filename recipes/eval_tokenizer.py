@@ -6,9 +6,10 @@
 
 Rows, all at 10 bits per 1-s chunk (5 tokens x 2 bits for VQ-ACE) except where noted:
 VQ-ACE (conditional), VQ-ACE unconditional, VQ-ACE with one codebook per token position, k-means on chunks
-relative to q_t (1024 centroids, or n_train/2 when there are fewer than 2048 training windows), PCA with uniformly quantised coefficients, a FAST-style DCT truncation,
-the continuous VAE (not bit-limited; reported beside) and "hold q_t" (predict no motion, 0 bits). Every codec is
-fitted on the training episodes and scored on every window of the validation episodes: the split comes from the
+relative to q_t (1024 centroids, or n_train/2 when there are fewer than 2048 training windows), PCA with uniformly
+quantised coefficients, a FAST-style DCT truncation, the continuous VAE (not bit-limited; reported beside) and
+"hold q_t" (predict no motion, 0 bits). Every codec is fitted on the training episodes and scored on every window
+of the validation episodes: the split comes from the
 ``--checkpoint``'s training record when one is given, else a fresh episode split (seed ``--split-seed``) that the
 trained variants share. Variants without a checkpoint are trained here with the training recipe's code.
 
@@ -85,7 +86,7 @@ class TokenizerCodec:
         c = self.model.config
         if not c.is_discrete:
             return f"{c.num_tokens} continuous latents of dim {c.latent_dim} (not bit-limited)"
-        books = f", one codebook per token" if c.codebook_per_token else ""
+        books = ", one codebook per token" if c.codebook_per_token else ""
         return (f"{c.num_tokens} tokens x log2({c.codebook_size}) bits{books}, {c.n_layers} layers, "
                 f"d_model {c.d_model}")
 
@@ -99,7 +100,7 @@ def checkpoint_split(path: str) -> dict | None:
 
 
 def resolve_split(args, table) -> tuple[dict, str]:
-    for flag in ("checkpoint", "unconditional_checkpoint", "per_token_checkpoint", "vae_checkpoint"):
+    for _, flag in VARIANTS.values():
         path = getattr(args, flag)
         if path and (split := checkpoint_split(path)):
             return {"train": sorted(split["train"]), "val": sorted(split["val"])}, f"from {path}"

@@ -553,7 +553,8 @@ def train_stage(dataset_root: str | Path, out_dir: str | Path, *,
 
     Returns:
         {"val_l1", "hold_l1", "val_max_err", "perplexity", "usage", "distinct_sequences", "steps", "seconds",
-        "data_frac", "split", "model_dir"}: validation L1 of the tokenizer next to the "hold q_t" baseline (predict no motion).
+        "data_frac", "split", "model_dir"}: validation L1 of the tokenizer next to the "hold q_t" baseline (predict
+        no motion).
     """
     cfg = TrainConfig(**{"dataset": str(dataset_root), "output_dir": str(out_dir), "preset": "small", **overrides})
     return train(cfg, progress=progress).summary()

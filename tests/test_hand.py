@@ -366,12 +366,18 @@ def test_missing_file_raises_input_error(tmp_path):
         load_hand_model(tmp_path / "nope.xml")
 
 
-def test_bench_measure_reports_the_figures(p0_xml):
+def _bench_hand():
+    """bench/hand.py as a module (bench/ is not a package)."""
     sys.path.insert(0, str(REPO / "bench"))
     try:
         import hand as bench_hand
     finally:
         sys.path.pop(0)
+    return bench_hand
+
+
+def test_bench_measure_reports_the_figures(p0_xml):
+    bench_hand = _bench_hand()
     out = bench_hand.measure(seconds=0.4, slices=2, p0_path=p0_xml)
     for k in ("hand_steps_per_s", "p0_steps_per_s", "hand_speed_ratio", "rollout_speed_ratio"):
         assert out[k] > 0, k
@@ -382,10 +388,6 @@ def test_bench_measure_reports_the_figures(p0_xml):
 
 @pytest.mark.slow
 def test_hand_is_3x_faster_than_p0(p0_xml):
-    sys.path.insert(0, str(REPO / "bench"))
-    try:
-        import hand as bench_hand
-    finally:
-        sys.path.pop(0)
+    bench_hand = _bench_hand()
     out = bench_hand.measure(seconds=60, slices=10, p0_path=p0_xml)
     assert out["hand_speed_ratio"] >= 3.0, out

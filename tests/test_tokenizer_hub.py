@@ -139,29 +139,28 @@ def test_not_a_checkpoint_path(tmp_path):
         VQACETokenizer.from_pretrained(tmp_path / "nope")
 
 
+def _save_with_config(model, folder, **fields):
+    """Save ``model`` to ``folder``, then overwrite ``fields`` in its config.json (a hand-edited checkpoint)."""
+    model.save_pretrained(folder)
+    cfg = json.loads((folder / "config.json").read_text())
+    cfg.update(fields)
+    (folder / "config.json").write_text(json.dumps(cfg))
+
+
 def test_shape_mismatch(trained, tmp_path):
-    trained.save_pretrained(tmp_path)
-    cfg = json.loads((tmp_path / "config.json").read_text())
-    cfg["dim_feedforward"] = 128
-    (tmp_path / "config.json").write_text(json.dumps(cfg))
+    _save_with_config(trained, tmp_path, dim_feedforward=128)
     with pytest.raises(CompatibilityError, match=r"tensor '.*linear1\.weight' has shape \(64, 32\)"):
         VQACETokenizer.from_pretrained(tmp_path)
 
 
 def test_unknown_config_field(trained, tmp_path):
-    trained.save_pretrained(tmp_path)
-    cfg = json.loads((tmp_path / "config.json").read_text())
-    cfg["n_layer"] = 2
-    (tmp_path / "config.json").write_text(json.dumps(cfg))
+    _save_with_config(trained, tmp_path, n_layer=2)
     with pytest.raises(InputError, match=r"config\.json: unknown config field 'n_layer'"):
         VQACETokenizer.from_pretrained(tmp_path)
 
 
 def test_invalid_config_value_names_file_and_field(trained, tmp_path):
-    trained.save_pretrained(tmp_path)
-    cfg = json.loads((tmp_path / "config.json").read_text())
-    cfg["codebook_size"] = 0
-    (tmp_path / "config.json").write_text(json.dumps(cfg))
+    _save_with_config(trained, tmp_path, codebook_size=0)
     with pytest.raises(InputError, match=r"config\.json: VQACEConfig\.codebook_size"):
         VQACETokenizer.from_pretrained(tmp_path)
 

@@ -28,6 +28,9 @@ $(STAMP): requirements.txt requirements-lerobot.txt pyproject.toml
 	# triton (pulled in by the CUDA torch wheel) bundles an LLVM that segfaults when loaded after MuJoCo's
 	# OSMesa context; the CPU stack never uses it (no torch.compile on the CPU here), so remove it.
 	$(BIN)/pip uninstall -y -q triton || true
+	# compile the fused CPU dropout kernels now rather than inside the first training run (optional: without a
+	# C++ compiler training falls back to the pure-torch dropout)
+	$(BIN)/python -c "from vqace.policies.vqace import fused_dropout; fused_dropout.report()" || true
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -351,42 +351,68 @@ def test_dropout_rate_and_scaling():
     assert not torch.equal(outs[0], outs[1])  # dropout is active
 
 
-def test_attention_dropout_switch():
+@pytest.fixture(params=["fused", "pure-torch"])
+def dropout_path(request, monkeypatch):
+    """Run a test once with the fused CPU dropout kernels and once with the pure-torch dropout."""
+    from vqace.policies.vqace import fused_dropout
+
+    if request.param == "fused":
+        if not fused_dropout.available():
+            pytest.skip(f"fused dropout kernels could not be built here: {fused_dropout._state.get('error')}")
+    else:
+        monkeypatch.setattr(fused_dropout, "usable", lambda x: False)
+    return request.param
+
+
+def test_attention_dropout_switch(dropout_path, monkeypatch):
     """attention_dropout=0 keeps the other dropouts but runs attention in the fused kernel (no weight masks)."""
     import vqace.policies.vqace.modeling_vqace as mv
+    from vqace.policies.vqace import fused_dropout
 
     torch.manual_seed(0)
     calls: list[tuple] = []
-    real = mv.dropout_mask
+    real_mask, real_keep = mv.dropout_mask, mv._keep
     m = VQACETokenizer(VQACEConfig.small(dropout=0.1, attention_dropout=0.0)).train()
     q, a = synthetic(4, m.config)
-    try:
-        mv.dropout_mask = lambda shape, p, device=None: (calls.append(shape), real(shape, p, device))[1]
-        m({keys.Q: q, keys.ACTION_CHUNK: a})
-    finally:
-        mv.dropout_mask = real
-    assert calls and all(len(shape) == 3 and shape[-1] in (32, 64) for shape in calls)  # no (B*H, S, S) masks
+    monkeypatch.setattr(mv, "dropout_mask", lambda shape, p, device=None: (calls.append(shape),
+                                                                             real_mask(shape, p, device))[1])
+    monkeypatch.setattr(mv, "_keep", lambda x, p, fused=False: (calls.append(tuple(x.shape)) if p else None,
+                                                                 real_keep(x, p, fused))[1])
+    m({keys.Q: q, keys.ACTION_CHUNK: a})
+    assert all(len(shape) == 3 and shape[-1] in (32, 64) for shape in calls)  # no (B*H, S, S) masks
+    assert calls or dropout_path == "fused"  # the fused path masks the residuals and ReLU without _keep
     assert VQACEConfig.from_dict(m.config.to_dict()).attention_dropout == 0.0
 
 
-def test_dropout_layer_matches_reference_with_the_same_masks(monkeypatch):
-    """layer_forward with dropout == nn.TransformerEncoderLayer's math with F.dropout replaced by the same masks."""
+def test_dropout_layer_matches_reference_with_the_same_masks(dropout_path, monkeypatch):
+    """layer_forward with dropout == nn.TransformerEncoderLayer's math with F.dropout replaced by the same masks
+    (forward and every gradient), for the fused kernels (masks recomputed from their seeds) and the pure-torch
+    path (masks recorded)."""
     import vqace.policies.vqace.modeling_vqace as mv
     import torch.nn.functional as F
+    from vqace.policies.vqace import fused_dropout
 
     torch.manual_seed(0)
     p = 0.25
     layer = nn.TransformerEncoderLayer(16, 2, 32, p, batch_first=True).train()
     x = torch.randn(3, 6, 16, requires_grad=True)
     masks: list[torch.Tensor] = []
-    real = mv.dropout_mask
+    if dropout_path == "fused":
+        seeds = iter([11, -2**40 + 7, 2**62 + 3, 5])
+        drawn: list[int] = []
+        monkeypatch.setattr(fused_dropout, "_seed", lambda: (drawn.append(next(seeds)), drawn[-1])[1])
+    else:
+        real = mv.dropout_mask
 
-    def recording(shape, p_, device=None):
-        masks.append(real(shape, p_, device))
-        return masks[-1]
+        def recording(shape, p_, device=None):
+            masks.append(real(shape, p_, device))
+            return masks[-1]
 
-    monkeypatch.setattr(mv, "dropout_mask", recording)
+        monkeypatch.setattr(mv, "dropout_mask", recording)
     ours = layer_forward(layer, x, None, p)
+    if dropout_path == "fused":  # the shapes each op masks: attention weights, residual, hidden, residual
+        shapes = [(6, 6, 6), (3, 6, 16), (3, 6, 32), (3, 6, 16)]
+        masks = [fused_dropout.keep_mask(sh, p, sd) for sh, sd in zip(shapes, drawn)]
     attn_m, res1_m, ff_m, res2_m = masks  # in the order layer_forward draws them
     sa = layer.self_attn
     qkv = F.linear(x, sa.in_proj_weight, sa.in_proj_bias).view(3, 6, 3, 2, 8).permute(2, 0, 3, 1, 4)
@@ -397,8 +423,10 @@ def test_dropout_layer_matches_reference_with_the_same_masks(monkeypatch):
     ff = F.linear(torch.relu(layer.linear1(h)) * ff_m / (1 - p), layer.linear2.weight, layer.linear2.bias)
     ref = layer.norm2(h + ff * res2_m / (1 - p))
     assert torch.allclose(ours, ref, atol=1e-5)
-    g1 = torch.autograd.grad(ours.square().sum(), [x, layer.linear2.weight, sa.out_proj.weight])
-    g2 = torch.autograd.grad(ref.square().sum(), [x, layer.linear2.weight, sa.out_proj.weight])
+    params = [x, layer.linear1.weight, layer.linear1.bias, layer.linear2.weight, layer.linear2.bias,
+              sa.out_proj.weight, sa.in_proj_weight, sa.in_proj_bias, layer.norm1.weight]
+    g1 = torch.autograd.grad(ours.square().sum(), params)
+    g2 = torch.autograd.grad(ref.square().sum(), params)
     assert all(torch.allclose(a, b, atol=1e-4) for a, b in zip(g1, g2))
 
 

@@ -26,6 +26,7 @@ from torch import Tensor, nn
 
 from vqace import keys
 from vqace.errors import CompatibilityError, ShapeError
+from vqace.policies.vqace import fused_dropout
 from vqace.policies.vqace.configuration_vqace import VQACEConfig
 from vqace.policies.vqace.quantizers import build_quantizer
 
@@ -64,9 +65,18 @@ def dropout_mask(shape: tuple[int, ...], p: float, device: torch.device | None =
     return keep[:n].view(shape).to(torch.float32)
 
 
-def _keep(x: Tensor, p: float) -> Tensor:
+def _keep(x: Tensor, p: float, fused: bool = False) -> Tensor:
     """x * Bernoulli(1 - p) mask, *without* the 1 / (1 - p) rescaling (the caller folds it into a weight)."""
-    return x if p == 0.0 else x * dropout_mask(tuple(x.shape), p, x.device)
+    if p == 0.0:
+        return x
+    return fused_dropout.dropout(x, p) if fused else x * dropout_mask(tuple(x.shape), p, x.device)
+
+
+def _keep_add(y: Tensor, x: Tensor, p: float, fused: bool) -> Tensor:
+    """_keep(y, p) + x, written into ``y`` (a fresh linear output that no backward needs)."""
+    if p == 0.0:
+        return y.add_(x)
+    return fused_dropout.dropout_add(y, x, p) if fused else _keep(y, p).add_(x)
 
 
 def layer_forward(layer: nn.TransformerEncoderLayer, x: Tensor, mask: Tensor | None, p: float,
@@ -75,8 +85,11 @@ def layer_forward(layer: nn.TransformerEncoderLayer, x: Tensor, mask: Tensor | N
 
     With ``p = layer.dropout.p`` this computes what ``layer(x, src_mask=mask)`` computes in training mode (dropout
     on attention weights, after attention, after the ReLU and after the second linear), with cheaper dropout masks
-    (:func:`dropout_mask`) and one copy of q/k/v instead of MultiheadAttention's transposes. With ``p = 0`` it is
-    the eval-mode layer in plain ops (scaled-dot-product attention), which ``torch.export`` / ONNX can trace.
+    (:func:`dropout_mask`) and one copy of q/k/v instead of MultiheadAttention's transposes. On a float32 CPU
+    tensor the dropouts run as one-pass fused kernels instead (:mod:`.fused_dropout`: mask drawn inside the pass,
+    recomputed in the backward, feed-forward bias + ReLU + dropout in one pass) when they could be built. With
+    ``p = 0`` it is the eval-mode layer in plain ops (scaled-dot-product attention), which ``torch.export`` /
+    ONNX can trace.
 
     Args:
         layer: The layer whose parameters to use.
@@ -111,6 +124,7 @@ def layer_forward(layer: nn.TransformerEncoderLayer, x: Tensor, mask: Tensor | N
     # dropout(o) @ W^T = keep(o) @ (W/(1-p))^T, and dropout(o @ W^T + b) = keep(o @ (W/(1-p))^T + b/(1-p)).
     attn_p = p if attn_p is None else attn_p
     c, ca = 1.0 / (1.0 - p), 1.0 / (1.0 - attn_p)
+    fused = (p > 0.0 or attn_p > 0.0) and fused_dropout.usable(x)
     if attn_p == 0.0:
         o = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)  # (B, H, R, dh), fused kernel
     else:
@@ -118,7 +132,7 @@ def layer_forward(layer: nn.TransformerEncoderLayer, x: Tensor, mask: Tensor | N
         scale = 1.0 / math.sqrt(dh)
         kt = k.transpose(1, 2)
         scores = torch.bmm(q, kt).mul_(scale) if mask is None else torch.baddbmm(mask, q, kt, alpha=scale)
-        o = torch.bmm(_keep(torch.softmax(scores, dim=-1), attn_p), v)  # (B*H, R, dh), attention dropout unscaled
+        o = torch.bmm(_keep(torch.softmax(scores, dim=-1), attn_p, fused), v)  # (B*H, R, dh), dropout unscaled
     if p == 0.0 and attn_p == 0.0:
         w_out, b_out, w2, b2 = attn.out_proj.weight, attn.out_proj.bias, layer.linear2.weight, layer.linear2.bias
     else:
@@ -126,15 +140,19 @@ def layer_forward(layer: nn.TransformerEncoderLayer, x: Tensor, mask: Tensor | N
         w2, b2 = layer.linear2.weight * (c * c), layer.linear2.bias * c  # ReLU dropout + residual dropout
     o = o.view(b, h, r, dh).transpose(1, 2).reshape(b, r, d)
     # residuals added in place into the fresh linear / dropout output (neither's backward needs its output)
-    x = F.layer_norm(_keep(F.linear(o, w_out, b_out), p).add_(x), (d,), layer.norm1.weight, layer.norm1.bias,
-                     layer.norm1.eps)
+    x = F.layer_norm(_keep_add(F.linear(o, w_out, b_out), x, p, fused), (d,), layer.norm1.weight,
+                     layer.norm1.bias, layer.norm1.eps)
     if p == 0.0 and not torch.is_grad_enabled() and not torch.compiler.is_exporting():
         # inference: Linear + ReLU in one GEMM epilogue (what PyTorch's fused encoder layer uses)
         hid = torch._addmm_activation(layer.linear1.bias, x.reshape(-1, d), layer.linear1.weight.t())
         y = F.linear(hid.view(b, r, -1), w2, b2)
+    elif fused and p > 0.0:
+        # bare mm, then bias + ReLU + dropout in one pass (addmm would first copy the bias into its output)
+        hid = fused_dropout.bias_relu_dropout(F.linear(x, layer.linear1.weight), layer.linear1.bias, p)
+        y = F.linear(hid, w2, b2)
     else:
         y = F.linear(_keep(torch.relu(F.linear(x, layer.linear1.weight, layer.linear1.bias)), p), w2, b2)
-    return F.layer_norm(_keep(y, p).add_(x), (d,), layer.norm2.weight, layer.norm2.bias, layer.norm2.eps)
+    return F.layer_norm(_keep_add(y, x, p, fused), (d,), layer.norm2.weight, layer.norm2.bias, layer.norm2.eps)
 
 
 def _stack(cfg: VQACEConfig) -> nn.TransformerEncoder:

@@ -1,0 +1,292 @@
+"""One-pass dropout for CPU training: a small C++ extension, built on first use, with a pure-torch fallback.
+
+Dropout in eager PyTorch costs several passes over each activation: drawing the random numbers, turning them into
+a float mask, multiplying, and in the backward multiplying again by the saved mask. On the paper-sized model at batch
+256 these passes take about a quarter of a CPU training step (docs/results.md, "Tokenizer speed"). The kernels here
+draw the mask *inside* the elementwise pass from a counter-based hash of (seed, element index), so a mask is never
+stored: the backward recomputes it from the same seed. Three fused ops cover every dropout of a
+post-norm transformer layer:
+
+* ``dropout(x)``: ``x * keep`` (attention weights after the softmax); backward ``g * keep``.
+* ``dropout_add(y, x)``: ``y * keep + x`` in place into ``y`` (the two residual branches); backward ``g * keep``,
+  ``g``.
+* ``bias_relu_dropout(h, b)``: ``relu(h + b) * keep`` in place into ``h`` (the feed-forward hidden layer, with the
+  bias of the first linear folded in so that linear is a bare ``mm``); backward ``g * (out > 0)``, which is exactly
+  ``keep * relu'``, so nothing but the output (which the next linear saves anyway) is kept.
+
+As everywhere in :func:`~vqace.policies.vqace.modeling_vqace.layer_forward`, ``keep`` is 0/1 and the inverted
+dropout's ``1 / (1 - p)`` is folded into the next weight. An element is kept when its 32-bit hash is at least
+``round(p * 2^32)``: the drop probability is ``p`` to 2^-32, and the masks do not depend on the thread count.
+Each call draws its 64-bit seed from torch's default generator, so ``torch.manual_seed`` and the training
+checkpoints' RNG state make runs reproducible and resumable as before.
+
+Why our own kernel: PyTorch has no fused CPU dropout (``torch._fused_dropout`` is CUDA-only, ``native_dropout`` on
+the CPU is ``bernoulli_`` + multiply), and ``torch.compile`` of the model ran 2.2x slower here. The extension is
+compiled once per machine with ``torch.utils.cpp_extension.load_inline`` (about a minute on two cores, cached
+under ``TORCH_EXTENSIONS_DIR``, default ``~/.cache/torch_extensions``). Without a C++ compiler, on other devices or
+dtypes, or with ``VQACE_FUSED_DROPOUT=0``, :func:`available` is False and the model uses its pure-torch dropout.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import platform
+import threading
+
+import torch
+from torch import Tensor
+
+logger = logging.getLogger(__name__)
+
+_SOURCE = r"""
+#include <ATen/ATen.h>
+#include <ATen/Parallel.h>
+#include <torch/library.h>
+#include <cstdint>
+
+namespace {
+
+// "lowbias32" integer hash (C. Wellons), two rounds keyed by the two halves of the seed.
+inline uint32_t mix(uint32_t x) {
+  x ^= x >> 16; x *= 0x7feb352dU; x ^= x >> 15; x *= 0x846ca68bU; x ^= x >> 16;
+  return x;
+}
+inline bool keep(uint32_t i, uint32_t k0, uint32_t k1, uint32_t t) { return mix(mix(i + k0) ^ k1) >= t; }
+
+constexpr int64_t kGrain = 1 << 14;
+
+void check(const at::Tensor& t, const char* name) {
+  TORCH_CHECK(t.device().is_cpu() && t.scalar_type() == at::kFloat && t.is_contiguous(),
+              "vqace_fused: ", name, " must be a contiguous float32 CPU tensor");
+  TORCH_CHECK(t.numel() <= (int64_t(1) << 32), "vqace_fused: ", name, " has more than 2^32 elements");
+}
+
+at::Tensor keep_mul(const at::Tensor& x, int64_t seed, int64_t threshold) {
+  check(x, "x");
+  at::Tensor y = at::empty_like(x);
+  const float* xp = x.data_ptr<float>();
+  float* yp = y.data_ptr<float>();
+  const uint32_t k0 = uint32_t(seed), k1 = uint32_t(uint64_t(seed) >> 32), t = uint32_t(threshold);
+  at::parallel_for(0, x.numel(), kGrain, [&](int64_t b, int64_t e) {
+    for (int64_t i = b; i < e; ++i) {
+      const float v = xp[i];  // read unconditionally, or the loop is not vectorised
+      yp[i] = keep(uint32_t(i), k0, k1, t) ? v : 0.0f;
+    }
+  });
+  return y;
+}
+
+at::Tensor keep_mul_add_(at::Tensor y, const at::Tensor& x, int64_t seed, int64_t threshold) {
+  check(y, "y");
+  check(x, "x");
+  TORCH_CHECK(x.sizes() == y.sizes(), "vqace_fused: x and y must have the same shape");
+  float* yp = y.data_ptr<float>();
+  const float* xp = x.data_ptr<float>();
+  const uint32_t k0 = uint32_t(seed), k1 = uint32_t(uint64_t(seed) >> 32), t = uint32_t(threshold);
+  at::parallel_for(0, y.numel(), kGrain, [&](int64_t b, int64_t e) {
+    for (int64_t i = b; i < e; ++i) {
+      const float v = yp[i];
+      yp[i] = (keep(uint32_t(i), k0, k1, t) ? v : 0.0f) + xp[i];
+    }
+  });
+  return y;
+}
+
+at::Tensor bias_relu_keep_(at::Tensor h, const at::Tensor& bias, int64_t seed, int64_t threshold) {
+  check(h, "h");
+  check(bias, "bias");
+  const int64_t cols = bias.numel();
+  TORCH_CHECK(h.dim() >= 1 && h.size(-1) == cols, "vqace_fused: h's last dimension must match bias");
+  const int64_t rows = cols ? h.numel() / cols : 0;
+  float* hp = h.data_ptr<float>();
+  const float* bp = bias.data_ptr<float>();
+  const uint32_t k0 = uint32_t(seed), k1 = uint32_t(uint64_t(seed) >> 32), t = uint32_t(threshold);
+  at::parallel_for(0, rows, std::max<int64_t>(1, kGrain / std::max<int64_t>(cols, 1)), [&](int64_t b, int64_t e) {
+    for (int64_t r = b; r < e; ++r) {
+      float* row = hp + r * cols;
+      const uint32_t base = uint32_t(r * cols);
+      for (int64_t c = 0; c < cols; ++c) {
+        const float v = std::max(row[c] + bp[c], 0.0f);
+        row[c] = keep(base + uint32_t(c), k0, k1, t) ? v : 0.0f;
+      }
+    }
+  });
+  return h;
+}
+
+}  // namespace
+
+TORCH_LIBRARY(vqace_fused, m) {
+  m.def("keep_mul(Tensor x, int seed, int threshold) -> Tensor");
+  m.def("keep_mul_add_(Tensor(a!) y, Tensor x, int seed, int threshold) -> Tensor(a!)");
+  m.def("bias_relu_keep_(Tensor(a!) h, Tensor bias, int seed, int threshold) -> Tensor(a!)");
+}
+
+TORCH_LIBRARY_IMPL(vqace_fused, CPU, m) {
+  m.impl("keep_mul", &keep_mul);
+  m.impl("keep_mul_add_", &keep_mul_add_);
+  m.impl("bias_relu_keep_", &bias_relu_keep_);
+}
+"""
+
+_lock = threading.Lock()
+_state: dict[str, object] = {}  # "ops": the loaded torch.ops namespace, or "error": why it is not available
+
+
+def _cpu_tag() -> str:
+    """A short hash of this CPU's feature flags: the build uses -march=native, so a cache directory shared by
+    machines with different CPUs must not hand one of them the other's binary."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            flags = next((line for line in f if line.startswith("flags")), "")
+    except OSError:
+        flags = ""
+    return hashlib.sha1((platform.machine() + flags).encode()).hexdigest()[:8]
+
+
+def _build():
+    cpp_logger = logging.getLogger("torch.utils.cpp_extension")
+    level = cpp_logger.level
+    cpp_logger.setLevel(logging.ERROR)  # it warns that there is no CUDA, which does not matter here
+    try:
+        return _load()
+    finally:
+        cpp_logger.setLevel(level)
+
+
+def _load():
+    from torch.utils import cpp_extension
+
+    logger.info("vqace: compiling the fused CPU dropout kernels (once per machine, under a minute)")
+    # at::parallel_for is OpenMP in a header, hence -fopenmp; the extension then shares torch's own libgomp
+    # (already loaded under the same soname), so there is one thread pool.
+    path = os.environ.get("PATH", "")
+    try:  # torch looks for `ninja` on PATH; the pinned pip package puts it next to the venv's python
+        import ninja
+
+        os.environ["PATH"] = ninja.BIN_DIR + os.pathsep + path
+    except ImportError:
+        pass
+    try:
+        cpp_extension.load_inline(
+            name=f"vqace_fused_dropout_v1_{_cpu_tag()}", cpp_sources=[_SOURCE], is_python_module=False,
+            extra_cflags=["-O3", "-march=native", "-fopenmp"], extra_ldflags=["-fopenmp"], verbose=False)
+    finally:
+        os.environ["PATH"] = path
+    return torch.ops.vqace_fused
+
+
+def _first_error_line(err: Exception) -> str:
+    lines = [line.strip() for line in str(err).splitlines() if line.strip()]
+    hints = ("error:", "not found", "no such file", "fatal")  # the compiler's own complaint, not ninja's summary
+    line = next((x for x in lines if any(h in x.lower() for h in hints)), lines[-1] if lines else "")
+    return f"{type(err).__name__}: {line[:200]}"
+
+
+def available() -> bool:
+    """Whether the fused kernels are usable (builds them on the first call; False, once, if that fails)."""
+    if "ops" in _state:
+        return True
+    if "error" in _state:
+        return False
+    with _lock:
+        if not _state:
+            if os.environ.get("VQACE_FUSED_DROPOUT", "1").strip().lower() in ("0", "false", "no", "off"):
+                _state["error"] = "disabled by VQACE_FUSED_DROPOUT"
+            else:
+                try:
+                    _state["ops"] = _build()
+                except Exception as err:  # no compiler, no headers, ...: the pure-torch dropout still works
+                    _state["error"] = _first_error_line(err)
+                    logger.warning("vqace: fused dropout kernels unavailable (%s); using the pure-torch dropout",
+                                   _state["error"])
+    return "ops" in _state
+
+
+def usable(x: Tensor) -> bool:
+    """Whether the fused ops apply to ``x`` (a float32 CPU tensor, kernels built)."""
+    return x.device.type == "cpu" and x.dtype == torch.float32 and available()
+
+
+def _threshold(p: float) -> int:
+    if not 0.0 <= p < 1.0:
+        raise ValueError(f"dropout probability must be in [0, 1), got {p}")
+    return min(round(p * 2.0**32), 2**32 - 1)
+
+
+def _seed() -> int:
+    """A 64-bit seed from torch's default generator (so manual_seed and saved RNG states govern the masks)."""
+    return int(torch.empty((), dtype=torch.int64).random_())
+
+
+def _ops():
+    return _state["ops"]
+
+
+class _Dropout(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, x: Tensor, seed: int, threshold: int) -> Tensor:
+        ctx.seed, ctx.threshold = seed, threshold
+        return _ops().keep_mul(x.contiguous(), seed, threshold)
+
+    @staticmethod
+    def backward(ctx, g: Tensor):
+        return _ops().keep_mul(g.contiguous(), ctx.seed, ctx.threshold), None, None
+
+
+class _DropoutAdd(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, y: Tensor, x: Tensor, seed: int, threshold: int) -> Tensor:
+        ctx.seed, ctx.threshold = seed, threshold
+        ctx.mark_dirty(y)
+        return _ops().keep_mul_add_(y, x.contiguous(), seed, threshold)
+
+    @staticmethod
+    def backward(ctx, g: Tensor):
+        return _ops().keep_mul(g.contiguous(), ctx.seed, ctx.threshold), g, None, None
+
+
+class _BiasReluDropout(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, h: Tensor, bias: Tensor, seed: int, threshold: int) -> Tensor:
+        ctx.mark_dirty(h)
+        out = _ops().bias_relu_keep_(h, bias.contiguous(), seed, threshold)
+        ctx.save_for_backward(out)
+        return out
+
+    @staticmethod
+    def backward(ctx, g: Tensor):
+        (out,) = ctx.saved_tensors
+        gh = torch.ops.aten.threshold_backward(g, out, 0.0)  # keep * relu'(h + b) == (out > 0)
+        return gh, gh.reshape(-1, gh.shape[-1]).sum(0), None, None
+
+
+def dropout(x: Tensor, p: float, seed: int | None = None) -> Tensor:
+    """``x * keep`` with P(keep = 0) = p (no 1/(1-p) rescaling). Needs :func:`usable`."""
+    return _Dropout.apply(x, _seed() if seed is None else seed, _threshold(p))
+
+
+def dropout_add(y: Tensor, x: Tensor, p: float, seed: int | None = None) -> Tensor:
+    """``y * keep + x``, written into ``y`` (a fresh contiguous tensor whose value no backward needs)."""
+    return _DropoutAdd.apply(y.contiguous(), x, _seed() if seed is None else seed, _threshold(p))
+
+
+def bias_relu_dropout(h: Tensor, bias: Tensor, p: float, seed: int | None = None) -> Tensor:
+    """``relu(h + bias) * keep``, written into ``h`` (a fresh contiguous tensor, e.g. an ``mm`` output)."""
+    return _BiasReluDropout.apply(h.contiguous(), bias, _seed() if seed is None else seed, _threshold(p))
+
+
+def keep_mask(shape: tuple[int, ...], p: float, seed: int) -> Tensor:
+    """The 0/1 float mask the fused ops use for ``seed`` (for tests and inspection)."""
+    return _ops().keep_mul(torch.ones(shape), seed, _threshold(p))
+
+
+def report() -> bool:
+    """Build the kernels now (``make`` does this after installing) and print whether they are available."""
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    ok = available()
+    print("vqace fused dropout kernels:", "available" if ok else f"unavailable ({_state.get('error')}), "
+          "training uses the pure-torch dropout")
+    return ok

@@ -3,6 +3,8 @@
 * ``train_windows_per_s``: paper-sized training steps (forward + backward + Adam) at batch 256.
 * ``train_peak_frac``: FLOPs of one forward + backward (``torch.utils.flop_counter.FlopCounterMode``) / step time,
   as a fraction of the fp32 peak of a 2048^3 ``torch.matmul`` measured in the same run.
+* ``train_speedup_vs_pure_torch_dropout``: step time with the fused CPU dropout kernels switched off (the
+  pure-torch dropout of ``layer_forward``) over the step with them, interleaved in the same run.
 * ``train_speedup_vs_torch_layers``: step time of the same model run through ``nn.TransformerEncoderLayer.forward``
   (``F.dropout``, ``nn.MultiheadAttention``) over ours, interleaved in the same run.
 * ``decode_ratio_b{1,40,200}``: ``decode`` latency / that of a bare ``nn.TransformerEncoder`` of the same size and
@@ -24,7 +26,7 @@ from torch import nn
 from torch.utils.flop_counter import FlopCounterMode
 
 from vqace import keys
-from vqace.policies.vqace import VQACEConfig, VQACETokenizer
+from vqace.policies.vqace import VQACEConfig, VQACETokenizer, fused_dropout
 
 
 def _best_time(fn, reps: int, warmup: int = 2) -> float:
@@ -39,22 +41,19 @@ def _best_time(fn, reps: int, warmup: int = 2) -> float:
     return min(ts)
 
 
-def _paired(fn_a, fn_b, reps: int, warmup: int = 3) -> tuple[float, float]:
-    """Best times of two functions measured interleaved: other users' load only ever adds time, so the minimum
-    over many interleaved repetitions is the steadiest estimate of each on a shared machine."""
+def _paired(*fns, reps: int, warmup: int = 3) -> tuple[float, ...]:
+    """Best times of several functions measured interleaved: other users' load only ever adds time, so the
+    minimum over many interleaved repetitions is the steadiest estimate of each on a shared machine."""
     for _ in range(warmup):
-        fn_a()
-        fn_b()
-    ta, tb = [], []
+        for fn in fns:
+            fn()
+    times: list[list[float]] = [[] for _ in fns]
     for _ in range(reps):
-        t0 = time.perf_counter()
-        fn_a()
-        t1 = time.perf_counter()
-        fn_b()
-        t2 = time.perf_counter()
-        ta.append(t1 - t0)
-        tb.append(t2 - t1)
-    return min(ta), min(tb)
+        for fn, ts in zip(fns, times):
+            t0 = time.perf_counter()
+            fn()
+            ts.append(time.perf_counter() - t0)
+    return tuple(min(ts) for ts in times)
 
 
 def matmul_peak(n: int = 2048, reps: int = 5) -> float:
@@ -96,19 +95,36 @@ def _train_step(model: VQACETokenizer, data: dict):
     return step
 
 
-def bench_train(cfg: VQACEConfig, batch: int, reps: int) -> tuple[float, float, float]:
-    """(seconds per training step, FLOPs of one forward + backward, step time of the torch-layers reference)."""
+def _without_fused_dropout(step):
+    """The same step with the fused dropout kernels switched off (the pure-torch dropout of layer_forward)."""
+    def run() -> None:
+        usable = fused_dropout.usable
+        fused_dropout.usable = lambda x: False
+        try:
+            step()
+        finally:
+            fused_dropout.usable = usable
+
+    return run
+
+
+def bench_train(cfg: VQACEConfig, batch: int, reps: int) -> tuple[float, float, float, float]:
+    """(seconds per training step, FLOPs of one forward + backward, step time of the torch-layers reference,
+    step time with the pure-torch dropout)."""
     torch.manual_seed(0)
     model = VQACETokenizer(cfg).train()
     ref = TorchLayersTokenizer(cfg).train()
     ref.load_state_dict(model.state_dict())
+    plain = VQACETokenizer(cfg).train()
+    plain.load_state_dict(model.state_dict())
     data = synthetic_batch(cfg, batch)
     with FlopCounterMode(display=False) as fc:
         loss, _ = model(data)
         loss.backward()
     flops = fc.get_total_flops()
-    t_ours, t_ref = _paired(_train_step(model, data), _train_step(ref, data), reps, warmup=1)
-    return t_ours, flops, t_ref
+    t_ours, t_ref, t_plain = _paired(_train_step(model, data), _train_step(ref, data),
+                                     _without_fused_dropout(_train_step(plain, data)), reps=reps, warmup=1)
+    return t_ours, flops, t_ref, t_plain
 
 
 def bench_decode(cfg: VQACEConfig, batches: tuple[int, ...], reps: int) -> dict[str, float]:
@@ -147,7 +163,7 @@ def bench_dedup(cfg: VQACEConfig, reps: int) -> dict[str, float]:
     cand = mpc_candidates(cfg)
     q = synthetic_batch(cfg, 1)[keys.Q].expand(cand.shape[0], -1).contiguous()  # all candidates share q_t
     with torch.inference_mode():
-        t_full, t_uniq = _paired(lambda: model.decode(q, cand), lambda: model.decode_unique(q, cand), reps)
+        t_full, t_uniq = _paired(lambda: model.decode(q, cand), lambda: model.decode_unique(q, cand), reps=reps)
     return {"dedup_saved_frac": round(1 - t_uniq / t_full, 3),
             "dedup_distinct": int(torch.unique(cand, dim=0).shape[0]), "dedup_candidates": int(cand.shape[0])}
 
@@ -166,13 +182,15 @@ def main(argv=None) -> int:
     res: dict[str, float] = {}
     if args.only in (None, "train"):
         peak = matmul_peak()
-        step_s, flops, ref_s = bench_train(cfg, args.batch, reps)
+        step_s, flops, ref_s, plain_s = bench_train(cfg, args.batch, reps)
         peak = max(peak, matmul_peak())  # measured again after the training steps; the better one counts
         res.update({
             "train_windows_per_s": round(args.batch / step_s, 1),
             "train_peak_frac": round(flops / step_s / peak, 3),
             "train_step_ms": round(1e3 * step_s, 1),
             "train_speedup_vs_torch_layers": round(ref_s / step_s, 3),
+            "train_speedup_vs_pure_torch_dropout": round(plain_s / step_s, 3),
+            "fused_dropout": fused_dropout.available(),
             "train_gflop_per_step": round(flops / 1e9, 2),
             "matmul_peak_gflops": round(peak / 1e9, 1),
         })

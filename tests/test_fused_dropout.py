@@ -54,11 +54,11 @@ def test_fused_ops_match_their_definitions(kernels):
     mask = kernels.keep_mask((4, 7, 24), p, seed)
     cases = [
         (lambda: kernels.dropout(y0 * 1.0, p, seed), lambda: y0 * mask),
-        (lambda: kernels.dropout_add(y0 * 1.0, x, p, seed), lambda: y0 * mask + x),
+        (lambda: kernels.bias_dropout_add(y0 * 1.0, b, x, p, seed), lambda: (y0 + b) * mask + x),
         (lambda: kernels.bias_relu_dropout(y0 * 1.0, b, p, seed), lambda: torch.relu(y0 + b) * mask),
         # a non-contiguous residual (the last layer's row slice)
-        (lambda: kernels.dropout_add(y0[:, 1:5] * 1.0, x[:, 2:6], p, seed),
-         lambda: y0[:, 1:5] * kernels.keep_mask((4, 4, 24), p, seed) + x[:, 2:6]),
+        (lambda: kernels.bias_dropout_add(y0[:, 1:5] * 1.0, b, x[:, 2:6], p, seed),
+         lambda: (y0[:, 1:5] + b) * kernels.keep_mask((4, 4, 24), p, seed) + x[:, 2:6]),
     ]
     for fused, ref in cases:
         out, want = fused(), ref()

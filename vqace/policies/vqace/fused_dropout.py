@@ -8,11 +8,15 @@ stored: the backward recomputes it from the same seed. Three fused ops cover eve
 post-norm transformer layer:
 
 * ``dropout(x)``: ``x * keep`` (attention weights after the softmax); backward ``g * keep``.
-* ``dropout_add(y, x)``: ``y * keep + x`` in place into ``y`` (the two residual branches); backward ``g * keep``,
-  ``g``.
+* ``bias_dropout_add(y, b, x)``: ``(y + b) * keep + x`` in place into ``y`` (the two residual branches, with the
+  bias of the linear before folded in); backward ``g * keep``, its column sums (the bias gradient) and ``g``.
 * ``bias_relu_dropout(h, b)``: ``relu(h + b) * keep`` in place into ``h`` (the feed-forward hidden layer, with the
   bias of the first linear folded in so that linear is a bare ``mm``); backward ``g * (out > 0)``, which is exactly
-  ``keep * relu'``, so nothing but the output (which the next linear saves anyway) is kept.
+  ``keep * relu'``, so nothing but the output (which the next linear saves anyway) is kept, and its column sums.
+
+Folding the biases in saves a pass too: ``addmm`` first copies the bias into its output. Column sums (the bias
+gradients) come out of the backward pass that already reads the gradient, summed over fixed blocks of rows, so
+they do not depend on the thread count either.
 
 As everywhere in :func:`~vqace.policies.vqace.modeling_vqace.layer_forward`, ``keep`` is 0/1 and the inverted
 dropout's ``1 / (1 - p)`` is folded into the next weight. An element is kept when its 32-bit hash is at least
@@ -44,7 +48,9 @@ _SOURCE = r"""
 #include <ATen/ATen.h>
 #include <ATen/Parallel.h>
 #include <torch/library.h>
+#include <algorithm>
 #include <cstdint>
+#include <tuple>
 
 namespace {
 
@@ -56,6 +62,14 @@ inline uint32_t mix(uint32_t x) {
 inline bool keep(uint32_t i, uint32_t k0, uint32_t k1, uint32_t t) { return mix(mix(i + k0) ^ k1) >= t; }
 
 constexpr int64_t kGrain = 1 << 14;
+constexpr int64_t kBlockRows = 64;  // column sums: fixed row blocks, so the result does not depend on threads
+
+struct Key {
+  uint32_t k0, k1, t;
+  Key(int64_t seed, int64_t threshold)
+      : k0(uint32_t(seed)), k1(uint32_t(uint64_t(seed) >> 32)), t(uint32_t(threshold)) {}
+  bool operator()(uint32_t i) const { return keep(i, k0, k1, t); }
+};
 
 void check(const at::Tensor& t, const char* name) {
   TORCH_CHECK(t.device().is_cpu() && t.scalar_type() == at::kFloat && t.is_contiguous(),
@@ -63,71 +77,146 @@ void check(const at::Tensor& t, const char* name) {
   TORCH_CHECK(t.numel() <= (int64_t(1) << 32), "vqace_fused: ", name, " has more than 2^32 elements");
 }
 
+int64_t check_rows(const at::Tensor& t, const at::Tensor& bias, const char* name) {
+  check(t, name);
+  check(bias, "bias");
+  TORCH_CHECK(t.dim() >= 1 && t.size(-1) == bias.numel(), "vqace_fused: ", name,
+              "'s last dimension must match bias");
+  return bias.numel() ? t.numel() / bias.numel() : 0;
+}
+
+// Runs f(r0, r1, partial) over blocks of kBlockRows rows; partial is that block's row of column sums.
+template <typename F>
+at::Tensor blocked_colsum(int64_t rows, int64_t cols, F f) {
+  const int64_t blocks = (rows + kBlockRows - 1) / kBlockRows;
+  at::Tensor partial = at::zeros({std::max<int64_t>(blocks, 1), cols}, at::kFloat);
+  float* pp = partial.data_ptr<float>();
+  at::parallel_for(0, blocks, 1, [&](int64_t b0, int64_t b1) {
+    for (int64_t blk = b0; blk < b1; ++blk)
+      f(blk * kBlockRows, std::min(rows, (blk + 1) * kBlockRows), pp + blk * cols);
+  });
+  return partial.sum(0);
+}
+
+// y = x * keep
 at::Tensor keep_mul(const at::Tensor& x, int64_t seed, int64_t threshold) {
   check(x, "x");
   at::Tensor y = at::empty_like(x);
   const float* xp = x.data_ptr<float>();
   float* yp = y.data_ptr<float>();
-  const uint32_t k0 = uint32_t(seed), k1 = uint32_t(uint64_t(seed) >> 32), t = uint32_t(threshold);
+  const Key key(seed, threshold);
   at::parallel_for(0, x.numel(), kGrain, [&](int64_t b, int64_t e) {
     for (int64_t i = b; i < e; ++i) {
       const float v = xp[i];  // read unconditionally, or the loop is not vectorised
-      yp[i] = keep(uint32_t(i), k0, k1, t) ? v : 0.0f;
+      yp[i] = key(uint32_t(i)) ? v : 0.0f;
     }
   });
   return y;
 }
 
-at::Tensor keep_mul_add_(at::Tensor y, const at::Tensor& x, int64_t seed, int64_t threshold) {
-  check(y, "y");
+// (g * keep, column sums of g * keep): the backward of y = (h + bias) * keep (+ x)
+std::tuple<at::Tensor, at::Tensor> keep_mul_colsum(const at::Tensor& g, int64_t seed, int64_t threshold) {
+  check(g, "g");
+  TORCH_CHECK(g.dim() >= 1, "vqace_fused: g must have a last dimension");
+  const int64_t cols = g.size(-1), rows = cols ? g.numel() / cols : 0;
+  at::Tensor out = at::empty_like(g);
+  const float* gp = g.data_ptr<float>();
+  float* op = out.data_ptr<float>();
+  const Key key(seed, threshold);
+  at::Tensor sums = blocked_colsum(rows, cols, [&](int64_t r0, int64_t r1, float* acc) {
+    for (int64_t r = r0; r < r1; ++r) {
+      const int64_t o = r * cols;
+      for (int64_t c = 0; c < cols; ++c) {
+        const float v = gp[o + c];
+        const float w = key(uint32_t(o + c)) ? v : 0.0f;
+        op[o + c] = w;
+        acc[c] += w;
+      }
+    }
+  });
+  return {out, sums};
+}
+
+// y = (y + bias) * keep + x, in place
+at::Tensor bias_keep_add_(at::Tensor y, const at::Tensor& bias, const at::Tensor& x, int64_t seed,
+                          int64_t threshold) {
+  const int64_t rows = check_rows(y, bias, "y"), cols = bias.numel();
   check(x, "x");
   TORCH_CHECK(x.sizes() == y.sizes(), "vqace_fused: x and y must have the same shape");
   float* yp = y.data_ptr<float>();
+  const float* bp = bias.data_ptr<float>();
   const float* xp = x.data_ptr<float>();
-  const uint32_t k0 = uint32_t(seed), k1 = uint32_t(uint64_t(seed) >> 32), t = uint32_t(threshold);
-  at::parallel_for(0, y.numel(), kGrain, [&](int64_t b, int64_t e) {
-    for (int64_t i = b; i < e; ++i) {
-      const float v = yp[i];
-      yp[i] = (keep(uint32_t(i), k0, k1, t) ? v : 0.0f) + xp[i];
+  const Key key(seed, threshold);
+  at::parallel_for(0, rows, std::max<int64_t>(1, kGrain / std::max<int64_t>(cols, 1)), [&](int64_t b, int64_t e) {
+    for (int64_t r = b; r < e; ++r) {
+      const int64_t o = r * cols;
+      for (int64_t c = 0; c < cols; ++c) {
+        const float v = yp[o + c] + bp[c];
+        yp[o + c] = (key(uint32_t(o + c)) ? v : 0.0f) + xp[o + c];
+      }
     }
   });
   return y;
 }
 
+// h = relu(h + bias) * keep, in place
 at::Tensor bias_relu_keep_(at::Tensor h, const at::Tensor& bias, int64_t seed, int64_t threshold) {
-  check(h, "h");
-  check(bias, "bias");
-  const int64_t cols = bias.numel();
-  TORCH_CHECK(h.dim() >= 1 && h.size(-1) == cols, "vqace_fused: h's last dimension must match bias");
-  const int64_t rows = cols ? h.numel() / cols : 0;
+  const int64_t rows = check_rows(h, bias, "h"), cols = bias.numel();
   float* hp = h.data_ptr<float>();
   const float* bp = bias.data_ptr<float>();
-  const uint32_t k0 = uint32_t(seed), k1 = uint32_t(uint64_t(seed) >> 32), t = uint32_t(threshold);
+  const Key key(seed, threshold);
   at::parallel_for(0, rows, std::max<int64_t>(1, kGrain / std::max<int64_t>(cols, 1)), [&](int64_t b, int64_t e) {
     for (int64_t r = b; r < e; ++r) {
-      float* row = hp + r * cols;
-      const uint32_t base = uint32_t(r * cols);
+      const int64_t o = r * cols;
       for (int64_t c = 0; c < cols; ++c) {
-        const float v = std::max(row[c] + bp[c], 0.0f);
-        row[c] = keep(base + uint32_t(c), k0, k1, t) ? v : 0.0f;
+        const float v = std::max(hp[o + c] + bp[c], 0.0f);
+        hp[o + c] = key(uint32_t(o + c)) ? v : 0.0f;
       }
     }
   });
   return h;
 }
 
+// (g * (out > 0), its column sums): the backward of out = relu(h + bias) * keep, from out alone
+std::tuple<at::Tensor, at::Tensor> relu_grad_colsum(const at::Tensor& g, const at::Tensor& out) {
+  check(g, "g");
+  check(out, "out");
+  TORCH_CHECK(g.sizes() == out.sizes() && g.dim() >= 1, "vqace_fused: g and out must have the same shape");
+  const int64_t cols = g.size(-1), rows = cols ? g.numel() / cols : 0;
+  at::Tensor gh = at::empty_like(g);
+  const float* gp = g.data_ptr<float>();
+  const float* yp = out.data_ptr<float>();
+  float* hp = gh.data_ptr<float>();
+  at::Tensor sums = blocked_colsum(rows, cols, [&](int64_t r0, int64_t r1, float* acc) {
+    for (int64_t r = r0; r < r1; ++r) {
+      const int64_t o = r * cols;
+      for (int64_t c = 0; c < cols; ++c) {
+        const float v = gp[o + c];
+        const float w = yp[o + c] > 0.0f ? v : 0.0f;
+        hp[o + c] = w;
+        acc[c] += w;
+      }
+    }
+  });
+  return {gh, sums};
+}
+
 }  // namespace
 
 TORCH_LIBRARY(vqace_fused, m) {
   m.def("keep_mul(Tensor x, int seed, int threshold) -> Tensor");
-  m.def("keep_mul_add_(Tensor(a!) y, Tensor x, int seed, int threshold) -> Tensor(a!)");
+  m.def("keep_mul_colsum(Tensor g, int seed, int threshold) -> (Tensor, Tensor)");
+  m.def("bias_keep_add_(Tensor(a!) y, Tensor bias, Tensor x, int seed, int threshold) -> Tensor(a!)");
   m.def("bias_relu_keep_(Tensor(a!) h, Tensor bias, int seed, int threshold) -> Tensor(a!)");
+  m.def("relu_grad_colsum(Tensor g, Tensor out) -> (Tensor, Tensor)");
 }
 
 TORCH_LIBRARY_IMPL(vqace_fused, CPU, m) {
   m.impl("keep_mul", &keep_mul);
-  m.impl("keep_mul_add_", &keep_mul_add_);
+  m.impl("keep_mul_colsum", &keep_mul_colsum);
+  m.impl("bias_keep_add_", &bias_keep_add_);
   m.impl("bias_relu_keep_", &bias_relu_keep_);
+  m.impl("relu_grad_colsum", &relu_grad_colsum);
 }
 """
 
@@ -236,16 +325,17 @@ class _Dropout(torch.autograd.Function):
         return _ops().keep_mul(g.contiguous(), ctx.seed, ctx.threshold), None, None
 
 
-class _DropoutAdd(torch.autograd.Function):
+class _BiasDropoutAdd(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, y: Tensor, x: Tensor, seed: int, threshold: int) -> Tensor:
+    def forward(ctx, y: Tensor, bias: Tensor, x: Tensor, seed: int, threshold: int) -> Tensor:
         ctx.seed, ctx.threshold = seed, threshold
         ctx.mark_dirty(y)
-        return _ops().keep_mul_add_(y, x.contiguous(), seed, threshold)
+        return _ops().bias_keep_add_(y, bias.contiguous(), x.contiguous(), seed, threshold)
 
     @staticmethod
     def backward(ctx, g: Tensor):
-        return _ops().keep_mul(g.contiguous(), ctx.seed, ctx.threshold), g, None, None
+        gy, gb = _ops().keep_mul_colsum(g.contiguous(), ctx.seed, ctx.threshold)
+        return gy, gb, g, None, None
 
 
 class _BiasReluDropout(torch.autograd.Function):
@@ -259,8 +349,8 @@ class _BiasReluDropout(torch.autograd.Function):
     @staticmethod
     def backward(ctx, g: Tensor):
         (out,) = ctx.saved_tensors
-        gh = torch.ops.aten.threshold_backward(g, out, 0.0)  # keep * relu'(h + b) == (out > 0)
-        return gh, gh.reshape(-1, gh.shape[-1]).sum(0), None, None
+        gh, gb = _ops().relu_grad_colsum(g.contiguous(), out)  # keep * relu'(h + b) == (out > 0)
+        return gh, gb, None, None
 
 
 def dropout(x: Tensor, p: float, seed: int | None = None) -> Tensor:
@@ -268,9 +358,9 @@ def dropout(x: Tensor, p: float, seed: int | None = None) -> Tensor:
     return _Dropout.apply(x, _seed() if seed is None else seed, _threshold(p))
 
 
-def dropout_add(y: Tensor, x: Tensor, p: float, seed: int | None = None) -> Tensor:
-    """``y * keep + x``, written into ``y`` (a fresh contiguous tensor whose value no backward needs)."""
-    return _DropoutAdd.apply(y.contiguous(), x, _seed() if seed is None else seed, _threshold(p))
+def bias_dropout_add(y: Tensor, bias: Tensor, x: Tensor, p: float, seed: int | None = None) -> Tensor:
+    """``(y + bias) * keep + x``, written into ``y`` (a fresh ``mm`` output whose value no backward needs)."""
+    return _BiasDropoutAdd.apply(y.contiguous(), bias, x, _seed() if seed is None else seed, _threshold(p))
 
 
 def bias_relu_dropout(h: Tensor, bias: Tensor, p: float, seed: int | None = None) -> Tensor:

@@ -72,11 +72,34 @@ def _keep(x: Tensor, p: float, fused: bool = False) -> Tensor:
     return fused_dropout.dropout(x, p) if fused else x * dropout_mask(tuple(x.shape), p, x.device)
 
 
-def _keep_add(y: Tensor, x: Tensor, p: float, fused: bool) -> Tensor:
-    """_keep(y, p) + x, written into ``y`` (a fresh linear output that no backward needs)."""
-    if p == 0.0:
-        return y.add_(x)
-    return fused_dropout.dropout_add(y, x, p) if fused else _keep(y, p).add_(x)
+class _SplitHeads(torch.autograd.Function):
+    """(B*S, 3d) q|k|v projections (a bare ``mm``) + bias -> q, k, v as (B*H, S, dh), one pass each way.
+
+    The plain ops take more: ``addmm`` copies the bias into its output first, three reshapes copy q, k and v
+    apart for ``bmm``, and the backward of ``unbind`` + ``permute`` stacks and then copies the gradients again.
+    """
+
+    @staticmethod
+    def forward(ctx, qkv: Tensor, bias: Tensor, b: int, h: int):
+        n, d3 = qkv.shape
+        s, dh = n // b, d3 // (3 * h)
+        out = torch.empty(3, b, h, s, dh, dtype=qkv.dtype, device=qkv.device)
+        torch.add(qkv.view(b, s, 3, h, dh).permute(2, 0, 3, 1, 4), bias.view(3, 1, h, 1, dh), out=out)
+        ctx.dims = (b, s, h, dh)
+        return tuple(out.view(3, b * h, s, dh).unbind(0))
+
+    @staticmethod
+    def backward(ctx, *grads: Tensor | None):
+        b, s, h, dh = ctx.dims
+        g = torch.empty(b, s, 3, h, dh, dtype=next(x for x in grads if x is not None).dtype)
+        gp = g.permute(2, 0, 3, 1, 4)  # (3, B, H, S, dh) view of the (B*S, 3d) layout the mm backward wants
+        for i, gi in enumerate(grads):
+            if gi is None:
+                gp[i].zero_()
+            else:
+                gp[i].copy_(gi.unflatten(0, (b, h)))
+        g2 = g.view(b * s, 3 * h * dh)
+        return g2, g2.sum(0), None, None
 
 
 def layer_forward(layer: nn.TransformerEncoderLayer, x: Tensor, mask: Tensor | None, p: float,
@@ -110,9 +133,15 @@ def layer_forward(layer: nn.TransformerEncoderLayer, x: Tensor, mask: Tensor | N
     h = attn.num_heads
     dh = d // h
     w, bias = attn.in_proj_weight, attn.in_proj_bias
+    attn_p = p if attn_p is None else attn_p
+    # training on a float32 CPU tensor: the one-pass dropout kernels, with every bias folded into a kernel
+    fused = (p > 0.0 or attn_p > 0.0) and fused_dropout.usable(x)
     if rows is None:
         r = s
-        q, k, v = F.linear(x, w, bias).view(b, s, 3, h, dh).permute(2, 0, 3, 1, 4).unbind(0)  # (B, H, S, dh)
+        if fused:
+            q, k, v = _SplitHeads.apply(F.linear(x, w).view(b * s, 3 * d), bias, b, h)  # (B*H, S, dh)
+        else:
+            q, k, v = F.linear(x, w, bias).view(b, s, 3, h, dh).permute(2, 0, 3, 1, 4).unbind(0)  # (B, H, S, dh)
     else:
         x_all, x = x, x[:, rows[0]: rows[1]]
         r = rows[1] - rows[0]
@@ -122,13 +151,12 @@ def layer_forward(layer: nn.TransformerEncoderLayer, x: Tensor, mask: Tensor | N
             mask = mask[rows[0]: rows[1]]
     # Inverted dropout's 1/(1-p) is folded into the next weight instead of a pass over the activations:
     # dropout(o) @ W^T = keep(o) @ (W/(1-p))^T, and dropout(o @ W^T + b) = keep(o @ (W/(1-p))^T + b/(1-p)).
-    attn_p = p if attn_p is None else attn_p
     c, ca = 1.0 / (1.0 - p), 1.0 / (1.0 - attn_p)
-    fused = (p > 0.0 or attn_p > 0.0) and fused_dropout.usable(x)
     if attn_p == 0.0:
-        o = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)  # (B, H, R, dh), fused kernel
+        o = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)  # (B, H, R, dh) or (B*H, R, dh), fused kernel
     else:
-        q, k, v = q.reshape(b * h, r, dh), k.reshape(b * h, s, dh), v.reshape(b * h, s, dh)  # copies for bmm
+        if q.dim() == 4:
+            q, k, v = q.reshape(b * h, r, dh), k.reshape(b * h, s, dh), v.reshape(b * h, s, dh)  # copies for bmm
         scale = 1.0 / math.sqrt(dh)
         kt = k.transpose(1, 2)
         scores = torch.bmm(q, kt).mul_(scale) if mask is None else torch.baddbmm(mask, q, kt, alpha=scale)
@@ -139,20 +167,22 @@ def layer_forward(layer: nn.TransformerEncoderLayer, x: Tensor, mask: Tensor | N
         w_out, b_out = attn.out_proj.weight * (ca * c), attn.out_proj.bias * c  # attention + residual dropout
         w2, b2 = layer.linear2.weight * (c * c), layer.linear2.bias * c  # ReLU dropout + residual dropout
     o = o.view(b, h, r, dh).transpose(1, 2).reshape(b, r, d)
+    n1, n2 = layer.norm1, layer.norm2
+    if fused:  # bare mm's; bias (+ ReLU) + dropout (+ residual) in one pass each
+        x = F.layer_norm(fused_dropout.bias_dropout_add(F.linear(o, w_out), b_out, x, p), (d,), n1.weight,
+                         n1.bias, n1.eps)
+        hid = fused_dropout.bias_relu_dropout(F.linear(x, layer.linear1.weight), layer.linear1.bias, p)
+        y = fused_dropout.bias_dropout_add(F.linear(hid, w2), b2, x, p)
+        return F.layer_norm(y, (d,), n2.weight, n2.bias, n2.eps)
     # residuals added in place into the fresh linear / dropout output (neither's backward needs its output)
-    x = F.layer_norm(_keep_add(F.linear(o, w_out, b_out), x, p, fused), (d,), layer.norm1.weight,
-                     layer.norm1.bias, layer.norm1.eps)
+    x = F.layer_norm(_keep(F.linear(o, w_out, b_out), p).add_(x), (d,), n1.weight, n1.bias, n1.eps)
     if p == 0.0 and not torch.is_grad_enabled() and not torch.compiler.is_exporting():
         # inference: Linear + ReLU in one GEMM epilogue (what PyTorch's fused encoder layer uses)
         hid = torch._addmm_activation(layer.linear1.bias, x.reshape(-1, d), layer.linear1.weight.t())
         y = F.linear(hid.view(b, r, -1), w2, b2)
-    elif fused and p > 0.0:
-        # bare mm, then bias + ReLU + dropout in one pass (addmm would first copy the bias into its output)
-        hid = fused_dropout.bias_relu_dropout(F.linear(x, layer.linear1.weight), layer.linear1.bias, p)
-        y = F.linear(hid, w2, b2)
     else:
         y = F.linear(_keep(torch.relu(F.linear(x, layer.linear1.weight, layer.linear1.bias)), p), w2, b2)
-    return F.layer_norm(_keep_add(y, x, p, fused), (d,), layer.norm2.weight, layer.norm2.bias, layer.norm2.eps)
+    return F.layer_norm(_keep(y, p).add_(x), (d,), n2.weight, n2.bias, n2.eps)
 
 
 def _stack(cfg: VQACEConfig) -> nn.TransformerEncoder:

@@ -137,6 +137,16 @@ std::tuple<at::Tensor, at::Tensor> keep_mul_colsum(const at::Tensor& g, int64_t 
   return {out, sums};
 }
 
+// Runs f(o, c) for every element o = r * cols + c of a (rows, cols) tensor, rows split over threads; the inner
+// loop over c is what the compiler vectorises.
+template <typename F>
+void for_each_row(int64_t rows, int64_t cols, F f) {
+  at::parallel_for(0, rows, std::max<int64_t>(1, kGrain / std::max<int64_t>(cols, 1)), [&](int64_t b, int64_t e) {
+    for (int64_t r = b; r < e; ++r)
+      for (int64_t c = 0; c < cols; ++c) f(r * cols + c, c);
+  });
+}
+
 // y = (y + bias) * keep + x, in place
 at::Tensor bias_keep_add_(at::Tensor y, const at::Tensor& bias, const at::Tensor& x, int64_t seed,
                           int64_t threshold) {
@@ -147,14 +157,9 @@ at::Tensor bias_keep_add_(at::Tensor y, const at::Tensor& bias, const at::Tensor
   const float* bp = bias.data_ptr<float>();
   const float* xp = x.data_ptr<float>();
   const Key key(seed, threshold);
-  at::parallel_for(0, rows, std::max<int64_t>(1, kGrain / std::max<int64_t>(cols, 1)), [&](int64_t b, int64_t e) {
-    for (int64_t r = b; r < e; ++r) {
-      const int64_t o = r * cols;
-      for (int64_t c = 0; c < cols; ++c) {
-        const float v = yp[o + c] + bp[c];
-        yp[o + c] = (key(uint32_t(o + c)) ? v : 0.0f) + xp[o + c];
-      }
-    }
+  for_each_row(rows, cols, [&](int64_t o, int64_t c) {
+    const float v = yp[o] + bp[c];
+    yp[o] = (key(uint32_t(o)) ? v : 0.0f) + xp[o];
   });
   return y;
 }
@@ -165,14 +170,9 @@ at::Tensor bias_relu_keep_(at::Tensor h, const at::Tensor& bias, int64_t seed, i
   float* hp = h.data_ptr<float>();
   const float* bp = bias.data_ptr<float>();
   const Key key(seed, threshold);
-  at::parallel_for(0, rows, std::max<int64_t>(1, kGrain / std::max<int64_t>(cols, 1)), [&](int64_t b, int64_t e) {
-    for (int64_t r = b; r < e; ++r) {
-      const int64_t o = r * cols;
-      for (int64_t c = 0; c < cols; ++c) {
-        const float v = std::max(hp[o + c] + bp[c], 0.0f);
-        hp[o + c] = key(uint32_t(o + c)) ? v : 0.0f;
-      }
-    }
+  for_each_row(rows, cols, [&](int64_t o, int64_t c) {
+    const float v = std::max(hp[o] + bp[c], 0.0f);
+    hp[o] = key(uint32_t(o)) ? v : 0.0f;
   });
   return h;
 }

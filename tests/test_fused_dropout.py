@@ -33,16 +33,20 @@ def test_mask_rate_values_and_seeds(kernels, p):
     assert abs(float((a * b).mean() / (a * a).mean())) < 0.01
 
 
-def test_masks_do_not_depend_on_the_thread_count(kernels):
+def test_masks_and_bias_gradients_do_not_depend_on_the_thread_count(kernels):
+    torch.manual_seed(0)
+    g, out = torch.randn(3000, 96), torch.relu(torch.randn(3000, 96))
     threads = torch.get_num_threads()
+    results = []
     try:
-        torch.set_num_threads(1)
-        one = kernels.keep_mask((257, 33, 64), 0.3, seed=99)
-        torch.set_num_threads(2)
-        two = kernels.keep_mask((257, 33, 64), 0.3, seed=99)
+        for n in (1, 2):
+            torch.set_num_threads(n)
+            results.append([kernels.keep_mask((257, 33, 64), 0.3, seed=99),
+                            *kernels._ops().relu_grad_colsum(g, out), *kernels._ops().keep_mul_colsum(g, 7, 2**30)])
     finally:
         torch.set_num_threads(threads)
-    assert torch.equal(one, two)
+    assert all(torch.equal(a, b) for a, b in zip(*results))
+    assert torch.allclose(results[0][2], (g * (out > 0)).sum(0), atol=1e-4)  # the column sums are the sums
 
 
 def test_fused_ops_match_their_definitions(kernels):

@@ -26,7 +26,7 @@ checkpoints' RNG state make runs reproducible and resumable as before.
 
 Why our own kernel: PyTorch has no fused CPU dropout (``torch._fused_dropout`` is CUDA-only, ``native_dropout`` on
 the CPU is ``bernoulli_`` + multiply), and ``torch.compile`` of the model ran 2.2x slower here. The extension is
-compiled once per machine with ``torch.utils.cpp_extension.load_inline`` (about a minute on two cores, cached
+compiled once per machine with ``torch.utils.cpp_extension.load_inline`` (about 25 s on two cores, cached
 under ``TORCH_EXTENSIONS_DIR``, default ``~/.cache/torch_extensions``). Without a C++ compiler, on other devices or
 dtypes, or with ``VQACE_FUSED_DROPOUT=0``, :func:`available` is False and the model uses its pure-torch dropout.
 """
@@ -248,7 +248,7 @@ def _build():
 def _load():
     from torch.utils import cpp_extension
 
-    logger.info("vqace: compiling the fused CPU dropout kernels (once per machine, under a minute)")
+    logger.info("vqace: compiling the fused CPU dropout kernels (once per machine, about 25 s)")
     # at::parallel_for is OpenMP in a header, hence -fopenmp; the extension then shares torch's own libgomp
     # (already loaded under the same soname), so there is one thread pool.
     path = os.environ.get("PATH", "")

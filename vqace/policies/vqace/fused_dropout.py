@@ -59,16 +59,16 @@ inline uint32_t mix(uint32_t x) {
   x ^= x >> 16; x *= 0x7feb352dU; x ^= x >> 15; x *= 0x846ca68bU; x ^= x >> 16;
   return x;
 }
-inline bool keep(uint32_t i, uint32_t k0, uint32_t k1, uint32_t t) { return mix(mix(i + k0) ^ k1) >= t; }
 
 constexpr int64_t kGrain = 1 << 14;
 constexpr int64_t kBlockRows = 64;  // column sums: fixed row blocks, so the result does not depend on threads
 
+// key(i): whether element i is kept, for one (seed, threshold)
 struct Key {
   uint32_t k0, k1, t;
   Key(int64_t seed, int64_t threshold)
       : k0(uint32_t(seed)), k1(uint32_t(uint64_t(seed) >> 32)), t(uint32_t(threshold)) {}
-  bool operator()(uint32_t i) const { return keep(i, k0, k1, t); }
+  bool operator()(uint32_t i) const { return mix(mix(i + k0) ^ k1) >= t; }
 };
 
 void check(const at::Tensor& t, const char* name) {
@@ -85,17 +85,34 @@ int64_t check_rows(const at::Tensor& t, const at::Tensor& bias, const char* name
   return bias.numel() ? t.numel() / bias.numel() : 0;
 }
 
-// Runs f(r0, r1, partial) over blocks of kBlockRows rows; partial is that block's row of column sums.
-template <typename F>
-at::Tensor blocked_colsum(int64_t rows, int64_t cols, F f) {
+// (where(pass(o), g, 0), its column sums over the last dimension), in one pass: the backward of a masked
+// elementwise op whose mask is pass(o) for element o. The sums run over fixed blocks of kBlockRows rows.
+template <typename Pass>
+std::tuple<at::Tensor, at::Tensor> select_colsum(const at::Tensor& g, Pass pass) {
+  TORCH_CHECK(g.dim() >= 1, "vqace_fused: g must have a last dimension");
+  const int64_t cols = g.size(-1), rows = cols ? g.numel() / cols : 0;
   const int64_t blocks = (rows + kBlockRows - 1) / kBlockRows;
+  at::Tensor out = at::empty_like(g);
   at::Tensor partial = at::zeros({std::max<int64_t>(blocks, 1), cols}, at::kFloat);
+  const float* gp = g.data_ptr<float>();
+  float* op = out.data_ptr<float>();
   float* pp = partial.data_ptr<float>();
   at::parallel_for(0, blocks, 1, [&](int64_t b0, int64_t b1) {
-    for (int64_t blk = b0; blk < b1; ++blk)
-      f(blk * kBlockRows, std::min(rows, (blk + 1) * kBlockRows), pp + blk * cols);
+    for (int64_t blk = b0; blk < b1; ++blk) {
+      float* acc = pp + blk * cols;
+      const int64_t r1 = std::min(rows, (blk + 1) * kBlockRows);
+      for (int64_t r = blk * kBlockRows; r < r1; ++r) {
+        for (int64_t c = 0; c < cols; ++c) {
+          const int64_t o = r * cols + c;
+          const float v = gp[o];  // read unconditionally, or the loop is not vectorised
+          const float w = pass(o) ? v : 0.0f;
+          op[o] = w;
+          acc[c] += w;
+        }
+      }
+    }
   });
-  return partial.sum(0);
+  return {out, partial.sum(0)};
 }
 
 // y = x * keep
@@ -117,24 +134,8 @@ at::Tensor keep_mul(const at::Tensor& x, int64_t seed, int64_t threshold) {
 // (g * keep, column sums of g * keep): the backward of y = (h + bias) * keep (+ x)
 std::tuple<at::Tensor, at::Tensor> keep_mul_colsum(const at::Tensor& g, int64_t seed, int64_t threshold) {
   check(g, "g");
-  TORCH_CHECK(g.dim() >= 1, "vqace_fused: g must have a last dimension");
-  const int64_t cols = g.size(-1), rows = cols ? g.numel() / cols : 0;
-  at::Tensor out = at::empty_like(g);
-  const float* gp = g.data_ptr<float>();
-  float* op = out.data_ptr<float>();
   const Key key(seed, threshold);
-  at::Tensor sums = blocked_colsum(rows, cols, [&](int64_t r0, int64_t r1, float* acc) {
-    for (int64_t r = r0; r < r1; ++r) {
-      const int64_t o = r * cols;
-      for (int64_t c = 0; c < cols; ++c) {
-        const float v = gp[o + c];
-        const float w = key(uint32_t(o + c)) ? v : 0.0f;
-        op[o + c] = w;
-        acc[c] += w;
-      }
-    }
-  });
-  return {out, sums};
+  return select_colsum(g, [&](int64_t o) { return key(uint32_t(o)); });
 }
 
 // Runs f(o, c) for every element o = r * cols + c of a (rows, cols) tensor, rows split over threads; the inner
@@ -181,24 +182,9 @@ at::Tensor bias_relu_keep_(at::Tensor h, const at::Tensor& bias, int64_t seed, i
 std::tuple<at::Tensor, at::Tensor> relu_grad_colsum(const at::Tensor& g, const at::Tensor& out) {
   check(g, "g");
   check(out, "out");
-  TORCH_CHECK(g.sizes() == out.sizes() && g.dim() >= 1, "vqace_fused: g and out must have the same shape");
-  const int64_t cols = g.size(-1), rows = cols ? g.numel() / cols : 0;
-  at::Tensor gh = at::empty_like(g);
-  const float* gp = g.data_ptr<float>();
+  TORCH_CHECK(g.sizes() == out.sizes(), "vqace_fused: g and out must have the same shape");
   const float* yp = out.data_ptr<float>();
-  float* hp = gh.data_ptr<float>();
-  at::Tensor sums = blocked_colsum(rows, cols, [&](int64_t r0, int64_t r1, float* acc) {
-    for (int64_t r = r0; r < r1; ++r) {
-      const int64_t o = r * cols;
-      for (int64_t c = 0; c < cols; ++c) {
-        const float v = gp[o + c];
-        const float w = yp[o + c] > 0.0f ? v : 0.0f;
-        hp[o + c] = w;
-        acc[c] += w;
-      }
-    }
-  });
-  return {gh, sums};
+  return select_colsum(g, [&](int64_t o) { return yp[o] > 0.0f; });
 }
 
 }  // namespace

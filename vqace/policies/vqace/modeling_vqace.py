@@ -85,13 +85,13 @@ class _SplitHeads(torch.autograd.Function):
         s, dh = n // b, d3 // (3 * h)
         out = torch.empty(3, b, h, s, dh, dtype=qkv.dtype, device=qkv.device)
         torch.add(qkv.view(b, s, 3, h, dh).permute(2, 0, 3, 1, 4), bias.view(3, 1, h, 1, dh), out=out)
-        ctx.dims = (b, s, h, dh)
+        ctx.dims, ctx.dtype, ctx.device = (b, s, h, dh), qkv.dtype, qkv.device
         return tuple(out.view(3, b * h, s, dh).unbind(0))
 
     @staticmethod
     def backward(ctx, *grads: Tensor | None):
         b, s, h, dh = ctx.dims
-        g = torch.empty(b, s, 3, h, dh, dtype=next(x for x in grads if x is not None).dtype)
+        g = torch.empty(b, s, 3, h, dh, dtype=ctx.dtype, device=ctx.device)
         gp = g.permute(2, 0, 3, 1, 4)  # (3, B, H, S, dh) view of the (B*S, 3d) layout the mm backward wants
         for i, gi in enumerate(grads):
             if gi is None:

@@ -278,3 +278,30 @@ def test_docs_envs_snippet_runs(capsys):
     exec(compile(block, "docs/envs.md", "exec"), {})
     out = capsys.readouterr().out
     assert "(40, 50)" in out
+
+
+@pytest.mark.parametrize("name", ["ball_rolling", "object_picking"])
+def test_emit_state_writes_get_state_rows_and_hand_q(name):
+    """emit_state=True: every reset / step output carries get_state()'s physics rows; hand_q_from_state reads q_t."""
+    e = make_env(name, num_envs=2, seed=0, emit_state=True)
+    try:
+        check_env_specs(e, seed=0)
+        assert e.observation_spec[K.SIM_STATE].shape == (2, e.nstate)
+        td = e.reset()
+        for step in range(2):
+            out = td if step == 0 else e.rand_step(td)["next"]
+            state = out[K.SIM_STATE]
+            assert state.dtype == torch.float64 and state.shape == (2, e.nstate)
+            torch.testing.assert_close(state, e.get_state()["physics"], rtol=0, atol=0)
+            torch.testing.assert_close(e.hand_q_from_state(state).float(), out[K.HAND_QPOS], rtol=0, atol=1e-6)
+            np.testing.assert_allclose(e.hand_q_from_state(state.numpy()), e.qpos[:, e._act_qposadr[:11]])
+        # the emitted row restarts the simulation exactly (set_state / the evaluator take it)
+        e.set_state(TensorDict({"physics": state}, batch_size=[2]))
+        torch.testing.assert_close(e.current_observation()[K.HAND_QPOS], out[K.HAND_QPOS])
+        with pytest.raises(InputError, match="state"):
+            e.hand_q_from_state(torch.zeros(3))
+    finally:
+        e.close()
+    plain = make_env(name, num_envs=1, seed=0)
+    assert K.SIM_STATE not in plain.reset().keys()
+    plain.close()

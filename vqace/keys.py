@@ -36,3 +36,4 @@ ARM_QPOS = "arm_qpos"  # (N, nu - 11) joints driven by the wrist / arm actuators
 ARM_QVEL = "arm_qvel"
 SUCCESS_COUNT = "success_count"  # (N, 1) int64 successes since the episode began (consecutive successes)
 COST_TERMS = "cost_terms"  # nested: one (N, 1) entry per cost term
+SIM_STATE = "sim_state"  # (N, nstate) float64 get_state()["physics"] rows (make_env(..., emit_state=True))

@@ -169,6 +169,10 @@ class HandEnv(EnvBase):
         max_episode_steps: ``truncated`` fires after this many steps.
         nthread: C threads stepping the batch (``None``: ``min(N, os.cpu_count())``).
         dtype: float dtype of observations, actions, rewards.
+        emit_state: also write the full simulator state, :meth:`get_state`'s ``physics`` row ``(N, nstate)``
+            float64, into every reset and step output under ``sim_state`` (``vqace.keys.SIM_STATE``), so that a
+            policy (a planner) sees the state through the tensordict, also under multi-process collectors;
+            :meth:`hand_q_from_state` reads the hand's joint positions from it.
     """
 
     NAME: ClassVar[str] = ""
@@ -192,12 +196,14 @@ class HandEnv(EnvBase):
         max_episode_steps: int = 500,
         nthread: int | None = None,
         dtype: torch.dtype = torch.float32,
+        emit_state: bool = False,
     ) -> None:
         if num_envs < 1:
             raise InputError(f"num_envs: expected a positive integer, got {num_envs}")
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         self.num_envs = int(num_envs)
         self.dtype = dtype
+        self.emit_state = bool(emit_state)
         self.max_episode_steps = int(max_episode_steps)
         self.hand_model_path = None if hand_model is None else Path(hand_model)
 
@@ -312,6 +318,8 @@ class HandEnv(EnvBase):
             raise RuntimeError(f"unexpected mujoco.batch state layout: {offset} != {self.nstate} columns")
         self.full_state_columns = np.asarray(cols, dtype=np.int64)
         self.ctrl_columns = component[mujoco.mjtState.mjSTATE_CTRL.value]
+        self.qpos_columns = component[mujoco.mjtState.mjSTATE_QPOS.value]
+        self.qvel_columns = component[mujoco.mjtState.mjSTATE_QVEL.value]
         self.warmstart_columns = component[mujoco.mjtState.mjSTATE_WARMSTART.value]
 
     def _obs_layout(self) -> list[tuple[str, int]]:
@@ -331,6 +339,8 @@ class HandEnv(EnvBase):
         obs[K.SUCCESS] = Binary(n=1, shape=(n, 1), dtype=torch.bool, device=dev)
         obs[K.SUCCESS_COUNT] = Unbounded(shape=(n, 1), dtype=torch.int64, device=dev)
         obs[K.COST] = Unbounded(shape=(n, 1), dtype=self.dtype, device=dev)
+        if self.emit_state:
+            obs[K.SIM_STATE] = Unbounded(shape=(n, self.nstate), dtype=torch.float64, device=dev)
         obs[K.COST_TERMS] = Composite(
             {name: Unbounded(shape=(n, 1), dtype=self.dtype, device=dev) for name in self.COST_WEIGHTS},
             shape=(n,), device=dev,
@@ -463,6 +473,8 @@ class HandEnv(EnvBase):
         out[K.COST_TERMS] = {name: t[:, col + i : col + i + 1] for i, name in enumerate(names)}
         out[K.SUCCESS] = torch.from_numpy(success[:, None].copy()).to(self.device)
         out[K.SUCCESS_COUNT] = torch.from_numpy(self.success_count[:, None].copy()).to(self.device)
+        if self.emit_state:
+            out[K.SIM_STATE] = torch.from_numpy(self.batch.state.copy()).to(self.device)
         return out
 
     def _evaluate(self) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray, Physics]:
@@ -554,6 +566,24 @@ class HandEnv(EnvBase):
         }
         n = state["physics"].shape[0]
         return TensorDict(state, batch_size=[n])
+
+    def hand_q_from_state(self, state: torch.Tensor | np.ndarray) -> torch.Tensor | np.ndarray:
+        """The hand's 11 joint positions (actuator space, joint-table order: ``hand_qpos``, the dataset's
+        ``observation.state``, the tokenizer's condition q_t) from full simulator states.
+
+        Args:
+            state: ``(..., nstate)`` rows in :meth:`get_state` ``physics`` layout (e.g. ``td["sim_state"]`` of an
+                env built with ``emit_state=True``, or :attr:`Evaluation.final_state`).
+
+        Returns:
+            ``(..., 11)``, a tensor for a tensor input (same dtype / device), else a numpy array.
+        """
+        if state.shape[-1] != self.nstate:
+            raise InputError(f"state: expected (..., {self.nstate}) {self.NAME} states, got {tuple(state.shape)}")
+        cols = self.qpos_columns[self._act_qposadr[: J.NUM_JOINTS]]
+        if isinstance(state, torch.Tensor):
+            return state[..., torch.as_tensor(cols, device=state.device)]
+        return np.asarray(state)[..., cols]
 
     def set_state(self, state: TensorDictBase, env_ids: np.ndarray | None = None) -> None:
         """Restore envs ``env_ids`` (``None``: all) from :meth:`get_state` output; the next step continues exactly."""

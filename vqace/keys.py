@@ -37,3 +37,10 @@ ARM_QVEL = "arm_qvel"
 SUCCESS_COUNT = "success_count"  # (N, 1) int64 successes since the episode began (consecutive successes)
 COST_TERMS = "cost_terms"  # nested: one (N, 1) entry per cost term
 SIM_STATE = "sim_state"  # (N, nstate) float64 get_state()["physics"] rows (make_env(..., emit_state=True))
+
+# Planner outputs (vqace.policies.mpc), written into every step the planner acts on
+MPC_COST = ("mpc", "cost")  # (N, 1) mean per-step cost of the chosen plan over its horizon
+MPC_TOKENS = ("mpc", "tokens")  # (N, m) int64 the chosen plan's tokens (latent planners over a discrete tokenizer)
+MPC_LATENTS = ("mpc", "latents")  # (N, m, D) the chosen plan's continuous latents (VAE tokenizer)
+MPC_PLANNING_MS = ("mpc", "planning_ms")  # (N, 1) wall time of the iteration that made the plan (ms)
+MPC_REPLANNED = ("mpc", "replanned")  # (N, 1) bool, True where this step ran a planning iteration

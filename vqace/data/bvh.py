@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from vqace.data import skeletons
-from vqace.data.recording import Recording
+from vqace.data.recording import STATIC_FINGER_THRESHOLD, Recording, check_fingers_move  # noqa: F401 (re-export)
 from vqace.errors import BVHError
 
 log = logging.getLogger(__name__)
@@ -36,8 +36,6 @@ UNITS: dict[str, float] = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 #: Plausible wrist -> middle fingertip length of a human hand (bone lengths summed), metres.
 HAND_LENGTH_RANGE = (0.05, 0.6)
 _TYPICAL_HAND_LENGTH = 0.18
-#: Keypoints that move less than this relative to the wrist frame (metres) mean the fingers were not recorded.
-STATIC_FINGER_THRESHOLD = 0.002
 
 
 @dataclass
@@ -563,19 +561,9 @@ def recording_from_bvh(
     if side == "left":
         keypoints[..., 0] *= -1.0
         notes.append("left hand mirrored into the right-hand frame (world x negated)")
-    moved *= scale
-    if moved < STATIC_FINGER_THRESHOLD:
-        msg = (
-            f"the fingers do not move (keypoints move at most {moved * 1000:.2f} mm relative to the wrist over "
-            f"{len(keypoints)} frames): a suit recorded without gloves?"
-        )
-        if not allow_static:
-            other = "left" if side == "right" else "right"
-            hint = ""
-            if other in hands and _hand_keypoints(data, hands[other], motion)[1] * scale >= STATIC_FINGER_THRESHOLD:
-                hint = f" (the {other} hand's fingers do move: pass --hand {other})"
-            raise BVHError(f"{where}: {msg} Refused{hint}; pass --allow-static to convert it anyway")
-        notes.append(msg + " (allowed)")
+    other = "left" if side == "right" else "right"
+    other_hand = (other, lambda: _hand_keypoints(data, hands[other], motion)[0] * scale) if other in hands else None
+    check_fingers_move(keypoints, where, allow_static=allow_static, notes=notes, error=BVHError, other_hand=other_hand)
     times = np.arange(keypoints.shape[0], dtype=np.float64) * data.frame_time
     log.debug("%s: %d frames; %s", where, len(times), "; ".join(notes))
     return Recording(source=path, times=times, keypoints=keypoints, hand=side, convention=hmap.convention, notes=notes)

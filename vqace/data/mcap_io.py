@@ -26,8 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vqace.data.bvh import STATIC_FINGER_THRESHOLD
-from vqace.data.recording import NUM_KEYPOINTS, Recording
+from vqace.data.recording import NUM_KEYPOINTS, Recording, check_fingers_move
 from vqace.errors import InputError
 from vqace.hand import joints as J
 
@@ -300,7 +299,7 @@ def read_mcap(
         if typ == FLOAT32_MULTI_ARRAY:
             times, kp, notes = _read_keypoints(path, f, chosen)
             kp = kp * UNIT_SCALE[units or "m"]
-            _check_moving(path, kp, allow_static, notes)
+            check_fingers_move(kp, str(path), allow_static=allow_static, notes=notes)
             if hand == "left":
                 kp = kp * np.array([-1.0, 1.0, 1.0])
                 notes.append("left hand mirrored into the right-hand frame (x -> -x)")
@@ -313,18 +312,6 @@ def read_mcap(
                              f"(MANO keypoints) or {JOINT_STATE}")
     log.info("%s: %d frames over %.2f s from %s (%s)", path, rec.num_frames, rec.duration, chosen, typ)
     return rec
-
-
-def _check_moving(path: Path, kp: np.ndarray, allow_static: bool, notes: list[str]) -> None:
-    """Refuse keypoints (T, 21, 3) whose fingers never move relative to the wrist, like the BVH reader does."""
-    rel = kp[:, 1:] - kp[:, :1]  # (T, 20, 3) wrist -> keypoint
-    moved = float(np.linalg.norm(rel - rel[:1], axis=-1).max())
-    if moved >= STATIC_FINGER_THRESHOLD:
-        return
-    msg = f"the fingers do not move (keypoints move at most {moved * 1000:.2f} mm relative to the wrist)"
-    if not allow_static:
-        raise InputError(f"{path}: {msg}; refused, pass --allow-static to convert it anyway")
-    notes.append(msg + " (allowed)")
 
 
 def _has_hand_joints(path: Path, f, topic: str) -> bool:

@@ -9,7 +9,7 @@ import torch
 from torch import nn
 
 from vqace.policies.vqace import fused_dropout as fd
-from vqace.policies.vqace.modeling_vqace import layer_forward
+from vqace.policies.vqace.layers import layer_forward
 
 
 @pytest.fixture

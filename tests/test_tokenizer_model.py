@@ -12,7 +12,8 @@ from vqace import keys
 from vqace.errors import InputError, ShapeError
 from vqace.hand import joints
 from vqace.policies.vqace import VQACEConfig, VQACETokenizer
-from vqace.policies.vqace.modeling_vqace import dropout_mask, layer_forward, time_mask
+from vqace.policies.vqace.layers import dropout_mask, layer_forward
+from vqace.policies.vqace.modeling_vqace import time_mask
 from vqace.policies.vqace.quantizers import EMAVectorQuantizer, PerTokenVQ
 
 A = joints.NUM_JOINTS
@@ -56,6 +57,7 @@ def test_config_paper_defaults_and_roundtrip():
     ("chunk_size", 0), ("n_heads", 3), ("dropout", 1.5), ("ema_decay", 1.0), ("quantizer", "kmeans"),
     ("joint_names", ["a", "b"]), ("ctrlrange", [[1.0, 0.0]] * 11), ("fsq_levels", [3, 3]), ("conditional", "yes"),
     ("format_version", 99), ("codebook_size", 1), ("attention_dropout", 1.0), ("codebook_per_token", "yes"),
+    ("short_chunk_steps", 0), ("short_chunk_steps", 51),
 ])
 def test_config_validation_names_the_field(field, value):
     kw = {field: value}
@@ -196,6 +198,8 @@ def test_decode_short_equals_padded_decode():
     padded[:, 0] = index
     assert torch.allclose(m.decode_short(q, index), m.decode(q, padded)[:, :10], atol=1e-6)
     assert m.decode_short(q, index, num_steps=20).shape == (5, 20, A)
+    m.config.short_chunk_steps = 15  # the default length is the config's
+    assert torch.allclose(m.decode_short(q, index), m.decode(q, padded)[:, :15], atol=1e-6)
 
 
 @pytest.mark.parametrize("bottleneck", BOTTLENECKS, ids=["ema_vq", "fsq", "rvq", "per_token"])
@@ -366,7 +370,7 @@ def dropout_path(request, monkeypatch):
 
 def test_attention_dropout_switch(dropout_path, monkeypatch):
     """attention_dropout=0 keeps the other dropouts but runs attention in the fused kernel (no weight masks)."""
-    import vqace.policies.vqace.modeling_vqace as mv
+    import vqace.policies.vqace.layers as mv
     from vqace.policies.vqace import fused_dropout
 
     torch.manual_seed(0)
@@ -388,7 +392,7 @@ def test_dropout_layer_matches_reference_with_the_same_masks(dropout_path, monke
     """layer_forward with dropout == nn.TransformerEncoderLayer's math with F.dropout replaced by the same masks
     (forward and every gradient), for the fused kernels (masks recomputed from their seeds) and the pure-torch
     path (masks recorded)."""
-    import vqace.policies.vqace.modeling_vqace as mv
+    import vqace.policies.vqace.layers as mv
     import torch.nn.functional as F
     from vqace.policies.vqace import fused_dropout
 

@@ -1,7 +1,7 @@
 """ONNX export of the VQ-ACE decoder, as the authors ship it: indices (B, 5) + q_t (B, 11) -> actions (B, 50, 11).
 
-Also the one-token short variant of the RL section: index (B,) + q_t (B, 11) -> (B, num_steps, 11), the other four
-tokens padded with code 0. Both have a dynamic batch dimension, are traced with ``torch.onnx.export(...,
+Also the one-token short variant of the RL section: index (B,) + q_t (B, 11) -> (B, short_chunk_steps, 11), the
+other four tokens padded with code 0. Both have a dynamic batch dimension, are traced with ``torch.onnx.export(...,
 dynamo=True)`` and can be checked against PyTorch with onnxruntime (:func:`check_onnx_decoder`).
 """
 
@@ -28,7 +28,8 @@ class DecoderGraph(nn.Module):
     Args:
         tokenizer: A discrete tokenizer (not the VAE).
         short: Take one index (B,) and pad the other tokens with code 0.
-        num_steps: Steps returned from the chunk start (default: the whole chunk, 10 for ``short``).
+        num_steps: Steps returned from the chunk start (default: the whole chunk, ``config.short_chunk_steps``
+            for ``short``).
     """
 
     def __init__(self, tokenizer: VQACETokenizer, short: bool = False, num_steps: int | None = None) -> None:
@@ -36,7 +37,7 @@ class DecoderGraph(nn.Module):
         if not tokenizer.config.is_discrete:
             raise ValueError("tokenizer: the VAE variant has no token indices to export a decoder for")
         self.tokenizer, self.short = tokenizer, short
-        self.num_steps = num_steps or (10 if short else tokenizer.config.chunk_size)
+        self.num_steps = num_steps or (tokenizer.config.short_chunk_steps if short else tokenizer.config.chunk_size)
         tokenizer._window(0, self.num_steps)
 
     def forward(self, indices: Tensor, q: Tensor | None = None) -> Tensor:
@@ -74,7 +75,8 @@ def export_decoder(tokenizer: VQACETokenizer, path: str | Path, *, short: bool =
         tokenizer: The tokenizer to export (its weights, codebook and normalisation are baked in).
         path: Output ``.onnx`` file.
         short: Export the one-token short variant.
-        num_steps: Steps of the chunk the graph returns (default 50, or 10 for ``short``).
+        num_steps: Steps of the chunk the graph returns (default ``chunk_size``, or ``short_chunk_steps`` for
+            ``short``).
 
     Returns:
         The path written. Graph inputs: ``indices`` (B, m) int64 (``index`` (B,) for ``short``) and ``q`` (B, A)

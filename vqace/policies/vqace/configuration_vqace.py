@@ -53,6 +53,8 @@ class VQACEConfig:
         conditional: Condition encoder and decoder on q_t. ``False`` is the paper's unconditional ablation.
         encoder_causal: Time-causal encoder; then latent k gets time k * n / m in both encoder and decoder.
         decoder_causal: Time-causal decoder: output step t never depends on inputs of later steps.
+        short_chunk_steps: Steps of the one-token short chunk (:meth:`VQACETokenizer.decode_short`, the RL
+            section's action; also its ONNX export and TensorDict module), at most ``chunk_size``.
         quantizer: ``"ema_vq"`` (paper), ``"vae"`` (continuous ablation, KL loss), ``"fsq"`` or ``"rvq"``.
         codebook_per_token: ``ema_vq`` only: one codebook of ``codebook_size`` codes per token position instead of
             the paper's one codebook shared by all tokens (same bits per chunk; see docs/tokenizer.md).
@@ -83,6 +85,7 @@ class VQACEConfig:
     conditional: bool = True
     encoder_causal: bool = False
     decoder_causal: bool = True
+    short_chunk_steps: int = 10
     quantizer: str = "ema_vq"
     codebook_per_token: bool = False
     kl_weight: float = 1e-3
@@ -99,7 +102,8 @@ class VQACEConfig:
             raise InputError(f"VQACEConfig.{name}: {what} (got {getattr(self, name)!r})")
 
         for name in ("chunk_size", "action_dim", "num_tokens", "latent_dim", "codebook_size", "n_layers",
-                     "n_heads", "d_model", "dim_feedforward", "dead_code_steps", "rvq_depth", "format_version"):
+                     "n_heads", "d_model", "dim_feedforward", "dead_code_steps", "rvq_depth", "format_version",
+                     "short_chunk_steps"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 fail(name, "must be a positive integer")
@@ -126,6 +130,8 @@ class VQACEConfig:
             fail("laplace_eps", "must be > 0")
         if self.fps <= 0:
             fail("fps", "must be > 0")
+        if self.short_chunk_steps > self.chunk_size:
+            fail("short_chunk_steps", f"must be <= chunk_size={self.chunk_size}")
         if self.d_model % self.n_heads:
             fail("n_heads", f"must divide d_model={self.d_model}")
         if self.format_version > FORMAT_VERSION:

@@ -40,6 +40,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--steps", type=int)
     p.add_argument("--batch-size", type=int, help="windows per step per process")
     p.add_argument("--lr", type=float, help="Adam learning rate (paper 1e-4; small preset 1e-3)")
+    p.add_argument("--lr-step-epochs", type=int, metavar="N",
+                   help="multiply the lr by --lr-gamma every N epochs (passes over the training windows; paper 100)")
+    p.add_argument("--lr-gamma", type=float, metavar="G", help="StepLR factor per N epochs (paper 0.95)")
     p.add_argument("--device", help="cpu, cuda, cuda:1")
     p.add_argument("--seed", type=int)
     p.add_argument("--eval-every", type=int)
@@ -71,7 +74,8 @@ def build_config(args: argparse.Namespace) -> TrainConfig:
         if not isinstance(fields, dict):
             raise InputError(f"{args.config}: expected a mapping of TrainConfig fields")
     flags = {"dataset": args.dataset, "output_dir": args.output_dir, "preset": args.preset, "steps": args.steps,
-             "batch_size": args.batch_size, "lr": args.lr, "device": args.device, "seed": args.seed,
+             "batch_size": args.batch_size, "lr": args.lr,
+             "lr_step_epochs": args.lr_step_epochs, "lr_gamma": args.lr_gamma, "device": args.device, "seed": args.seed,
              "eval_every": args.eval_every, "checkpoint_every": args.checkpoint_every, "log_every": args.log_every,
              "quantizer": args.quantizer, "q_noise_std": args.q_noise_std, "val_fraction": args.val_fraction,
              "push_to_hub": args.push_to_hub}  # fmt: skip

@@ -63,12 +63,13 @@ def test_codebook_per_token_flag(synthetic_dataset, tmp_path):
 
 @pytest.mark.parametrize("quantizer", ["ema_vq", "vae", "per_token"])
 def test_resume_gives_the_same_loss_curve(table, tmp_path, quantizer):
-    """N steps straight == N/2 steps (then interrupted later) + --resume: identical loss values and weights."""
+    """N steps straight == N/2 steps (then interrupted later) + --resume: identical loss values, lr and weights."""
     model = {"dropout": 0.1}  # dropout and VAE noise exercise RNG state
     if quantizer == "per_token":  # five EMA codebooks, each with its own statistics in the checkpoint
         quantizer, model = "ema_vq", {**model, "codebook_per_token": True}
-    common = dict(dataset=table.source, preset="tiny", steps=12, log_every=1, eval_every=6, checkpoint_every=6,
-                  quantizer=quantizer, model=model, seed=3)
+    # batch 100: an epoch is a few steps, so lr decays happen before the checkpoint and after the resume
+    common = dict(dataset=table.source, preset="tiny", steps=12, batch_size=100, log_every=1, eval_every=6,
+                  checkpoint_every=6, lr_gamma=0.5, quantizer=quantizer, model=model, seed=3)
     straight = train(TrainConfig(output_dir=str(tmp_path / "a"), **common), table=table)
     # interrupted at step 8: the checkpoint is at 6, so steps 7-8 are redone after the resume
     part = train(TrainConfig(output_dir=str(tmp_path / "b"), **common), table=table, stop_after=8)
@@ -77,6 +78,7 @@ def test_resume_gives_the_same_loss_curve(table, tmp_path, quantizer):
     a, b = _lines(tmp_path / "a", "train"), _lines(tmp_path / "b", "train")
     assert [r["step"] for r in b] == list(range(1, 13))
     assert [r["loss"] for r in a] == [r["loss"] for r in b]
+    assert [r["lr"] for r in a] == [r["lr"] for r in b] and len({r["lr"] for r in a}) >= 3
     assert _lines(tmp_path / "a", "val")[-1]["val_l1"] == _lines(tmp_path / "b", "val")[-1]["val_l1"]
     wa = load_file(str(straight.model_dir / "model.safetensors"))
     wb = load_file(str(resumed.model_dir / "model.safetensors"))
@@ -192,3 +194,50 @@ def test_no_arguments_creates_the_demo_dataset_when_missing(synthetic_dataset, t
     assert (tmp_path / "outputs" / "tokenizer" / "model" / "model.safetensors").is_file()
     assert train_tokenizer.main(["--preset", "tiny", "--steps", "3"]) == 0  # second time: the dataset exists
     assert len(called) == 1
+
+
+def test_lr_is_stepped_once_per_epoch(table, tmp_path):
+    """lr of every step = lr0 * gamma ** (epochs done // N), an epoch being ceil(train windows / batch) steps."""
+    from vqace.policies.vqace.data import ChunkWindows
+    from vqace.policies.vqace.training import lr_at, steps_per_epoch
+
+    cfg = TrainConfig(dataset=table.source, output_dir=str(tmp_path), preset="tiny", steps=40, batch_size=64,
+                      lr=1e-2, lr_step_epochs=2, lr_gamma=0.5, log_every=1, eval_every=40, checkpoint_every=0)
+    result = train(cfg, table=table)
+    n_windows = len(ChunkWindows(table, result.split["train"], cfg.model_config().chunk_size))
+    epoch = steps_per_epoch(n_windows, 64)
+    assert epoch == -(-n_windows // 64) and 40 // epoch >= 4, (n_windows, epoch)  # the run crosses >= 2 decays
+    rows = _lines(tmp_path, "train")
+    for r in rows:
+        done = r["step"] - 1  # steps taken before this one
+        assert r["lr"] == pytest.approx(1e-2 * 0.5 ** ((done // epoch) // 2), rel=1e-12), r
+        assert r["lr"] == pytest.approx(lr_at(cfg, done, epoch), rel=1e-12)
+        assert r["epoch"] == pytest.approx(r["step"] / epoch)
+    assert len({r["lr"] for r in rows}) >= 3
+
+
+@pytest.mark.parametrize("preset", ["paper", "small"])
+def test_preset_schedules_keep_learning(preset):
+    """On the demo data (6 of 8 episodes of 1451 windows) no preset's lr falls below a fifth of its start."""
+    from vqace.policies.vqace.training import lr_at, steps_per_epoch
+
+    cfg = TrainConfig(preset=preset)
+    epoch = steps_per_epoch(6 * 1451, cfg.batch_size)
+    last = lr_at(cfg, cfg.steps - 1, epoch)
+    assert last >= 0.15 * cfg.lr, (preset, epoch, last)
+    if preset == "small":
+        assert last >= 0.5 * cfg.lr
+    # the old per-step stepping (StepLR(100, 0.95) every step) took the paper preset's lr to 6e-7
+    assert cfg.lr * 0.95 ** ((cfg.steps - 1) // 100) < 0.01 * cfg.lr or preset == "small"
+
+
+def test_lr_flags_reach_the_config(synthetic_dataset, tmp_path):
+    args = train_tokenizer.parse_args(["--lr", "3e-4", "--lr-step-epochs", "7", "--lr-gamma", "0.8", "--dataset",
+                                       str(synthetic_dataset)])
+    cfg = train_tokenizer.build_config(args)
+    assert (cfg.lr, cfg.lr_step_epochs, cfg.lr_gamma) == (3e-4, 7, 0.8)
+    assert (TrainConfig(preset="paper").lr_step_epochs, TrainConfig(preset="paper").lr_gamma) == (100, 0.95)
+    with pytest.raises(InputError, match="lr_step_epochs"):
+        TrainConfig.from_dict({"lr_step": 100})
+    with pytest.raises(InputError, match="lr_gamma"):
+        TrainConfig(lr_gamma=1.5)

@@ -62,16 +62,27 @@ CHECKPOINT_DIR = "checkpoints"
 
 #: Presets: model config factory + loop defaults. "small" trains in minutes on 2 CPU cores (lr 1e-3, ten times
 #: the paper's, so a short run converges); "paper" is the paper's model and batch (a GPU job); "tiny" is for tests.
+#: The learning rate follows StepLR(lr_step_epochs, lr_gamma) stepped once per EPOCH (one pass over the training
+#: windows, :func:`steps_per_epoch`), as the authors do; each preset's schedule keeps learning for its whole length:
+#:   paper: the authors' StepLR(100 epochs, 0.95). 10k steps of 3072 windows over the demo's ~8.7k training windows
+#:          are ~3.3k epochs, lr 1e-4 -> 1.8e-5 at the end (the authors' 400 epochs end at 0.95^3 of the start).
+#:   small: StepLR(10 epochs, 0.9). 1000 steps of 256 over the demo data are ~29 epochs, lr 1e-3 -> 8.1e-4: about
+#:          the authors' whole-run decay (0.81), compressed into a run 14x shorter in epochs.
+#:   tiny:  StepLR(1 epoch, 0.9), so the few-epoch test runs cross schedule boundaries.
 PRESETS: dict[str, dict[str, Any]] = {
-    "paper": {"model": {}, "steps": 10000, "batch_size": 3072, "lr": 1e-4, "eval_every": 500,
-              "checkpoint_every": 1000},
+    "paper": {"model": {}, "steps": 10000, "batch_size": 3072, "lr": 1e-4, "lr_step_epochs": 100, "lr_gamma": 0.95,
+              "eval_every": 500, "checkpoint_every": 1000},
     "small": {"model": {"n_layers": 2, "n_heads": 2, "d_model": 32, "dim_feedforward": 64, "dropout": 0.0,
                         "latent_dim": 8, "dead_code_steps": 32},
-              "steps": 1000, "batch_size": 256, "lr": 1e-3, "eval_every": 250, "checkpoint_every": 500},
+              "steps": 1000, "batch_size": 256, "lr": 1e-3, "lr_step_epochs": 10, "lr_gamma": 0.9,
+              "eval_every": 250, "checkpoint_every": 500},
     "tiny": {"model": {"n_layers": 1, "n_heads": 2, "d_model": 16, "dim_feedforward": 32, "dropout": 0.0,
                        "latent_dim": 4, "dead_code_steps": 16},
-             "steps": 40, "batch_size": 32, "lr": 2e-3, "eval_every": 20, "checkpoint_every": 20},
+             "steps": 40, "batch_size": 32, "lr": 2e-3, "lr_step_epochs": 1, "lr_gamma": 0.9,
+             "eval_every": 20, "checkpoint_every": 20},
 }
+#: The lr schedule's floor for a warning: a run whose last lr is below this share of ``lr`` has stopped learning.
+LR_FLOOR_WARN = 0.05
 QUANTIZER_CHOICES = ("ema_vq", "vae", "fsq", "rvq")
 
 
@@ -84,7 +95,8 @@ class TrainConfig:
         output_dir: run folder (metrics.jsonl, split.json, checkpoints/, model/).
         preset: "small" (CPU minutes), "paper" (paper sizes, GPU) or "tiny" (tests).
         steps / batch_size / lr: optimisation length, windows per step per rank, Adam learning rate.
-        lr_step / lr_gamma: StepLR(lr_step, lr_gamma), stepped every optimiser step (paper: 100, 0.95).
+        lr_step_epochs / lr_gamma: the lr is ``lr * lr_gamma ** (epoch // lr_step_epochs)``, a StepLR stepped once
+            per EPOCH, i.e. after every :func:`steps_per_epoch` optimiser steps (authors: 100 epochs, 0.95).
         eval_every / checkpoint_every / log_every: intervals in steps (checkpoint_every 0: only the final model).
         eval_windows: cap on validation windows per periodic evaluation (evenly spaced; the final one uses all).
         device: torch device ("cpu", "cuda", "cuda:1"); under torchrun a CUDA rank uses its LOCAL_RANK.
@@ -104,8 +116,8 @@ class TrainConfig:
     steps: int | None = None
     batch_size: int | None = None
     lr: float | None = None
-    lr_step: int = 100
-    lr_gamma: float = 0.95
+    lr_step_epochs: int | None = None
+    lr_gamma: float | None = None
     eval_every: int | None = None
     checkpoint_every: int | None = None
     log_every: int = 10
@@ -126,10 +138,10 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.preset not in PRESETS:
             raise InputError(f"TrainConfig.preset: must be one of {sorted(PRESETS)} (got {self.preset!r})")
-        for name in ("steps", "batch_size", "lr", "eval_every", "checkpoint_every"):
+        for name in ("steps", "batch_size", "lr", "lr_step_epochs", "lr_gamma", "eval_every", "checkpoint_every"):
             if getattr(self, name) is None:
                 setattr(self, name, PRESETS[self.preset][name])
-        for name in ("steps", "batch_size", "lr_step", "log_every", "eval_every", "eval_windows", "keep_checkpoints"):
+        for name in ("steps", "batch_size", "lr_step_epochs", "log_every", "eval_every", "eval_windows", "keep_checkpoints"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise InputError(f"TrainConfig.{name}: must be a positive integer (got {v!r})")
@@ -137,7 +149,8 @@ class TrainConfig:
             raise InputError(f"TrainConfig.checkpoint_every: must be >= 0 (got {self.checkpoint_every!r})")
         if not (isinstance(self.lr, (int, float)) and self.lr > 0 and math.isfinite(self.lr)):
             raise InputError(f"TrainConfig.lr: must be a positive number (got {self.lr!r})")
-        if not 0 < self.lr_gamma <= 1:
+        if isinstance(self.lr_gamma, bool) or not isinstance(self.lr_gamma, (int, float)) \
+                or not 0 < self.lr_gamma <= 1:
             raise InputError(f"TrainConfig.lr_gamma: must be in (0, 1] (got {self.lr_gamma!r})")
         if self.quantizer not in QUANTIZER_CHOICES:
             raise InputError(
@@ -147,6 +160,7 @@ class TrainConfig:
         if not isinstance(self.model, dict):
             raise InputError(f"TrainConfig.model: must be a mapping of VQACEConfig fields (got {self.model!r})")
         self.lr = float(self.lr)
+        self.lr_gamma = float(self.lr_gamma)
         self.model_config()  # fail now, naming the field, if an override is wrong
 
     def model_config(self, fps: float = 50.0) -> VQACEConfig:
@@ -164,6 +178,9 @@ class TrainConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any], where: str = "TrainConfig") -> TrainConfig:
         known = {f.name for f in dataclasses.fields(cls)}
+        if "lr_step" in data:
+            raise InputError(f"{where}: field 'lr_step' (StepLR stepped every optimiser step) is gone; use "
+                             "'lr_step_epochs' (StepLR stepped once per epoch)")
         unknown = sorted(set(data) - known)
         if unknown:
             raise InputError(f"{where}: unknown field {unknown[0]!r} (known: {sorted(known)})")
@@ -309,6 +326,23 @@ def _set_rng_state(state: dict[str, Any], aug_gen: torch.Generator) -> None:
         torch.cuda.set_rng_state(state["cuda"])
 
 
+# ---------------------------------------------------------------------------------------------- lr schedule
+def steps_per_epoch(num_windows: int, batch_size: int, world: int = 1) -> int:
+    """Optimiser steps of one epoch (one pass over ``num_windows`` training windows at ``batch_size`` per rank)."""
+    return max(1, math.ceil(num_windows / (batch_size * world)))
+
+
+def lr_at(cfg: TrainConfig, step: int, epoch_steps: int) -> float:
+    """Learning rate of optimiser step ``step + 1`` (``step`` steps done): ``lr * gamma ** (epoch // N)``.
+
+    Args:
+        cfg: the run (``lr``, ``lr_step_epochs`` = N, ``lr_gamma``).
+        step: optimiser steps already taken.
+        epoch_steps: :func:`steps_per_epoch` of the run.
+    """
+    return cfg.lr * cfg.lr_gamma ** ((step // epoch_steps) // cfg.lr_step_epochs)
+
+
 # ---------------------------------------------------------------------------------------------- checkpoints
 def latest_checkpoint(output_dir: str | Path) -> Path | None:
     """The newest complete checkpoint folder of a run (``checkpoints/step_XXXXXXX`` holding the state file)."""
@@ -432,7 +466,9 @@ def train(
     random.seed(cfg.seed)
     model = VQACETokenizer(mcfg, stats=stats).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    sched = torch.optim.lr_scheduler.StepLR(opt, step_size=cfg.lr_step, gamma=cfg.lr_gamma)
+    # StepLR in EPOCHS: stepped once after every `epoch_steps` optimiser steps (the authors' unit)
+    epoch_steps = steps_per_epoch(len(train_w), cfg.batch_size, d.world)
+    sched = torch.optim.lr_scheduler.StepLR(opt, step_size=cfg.lr_step_epochs, gamma=cfg.lr_gamma)
     sampler = WindowSampler(len(train_w), cfg.batch_size, cfg.seed, d.rank, d.world)
     aug = Augmentation(slowdown=cfg.slowdown, q_noise_std=cfg.q_noise_std)
     aug_gen = torch.Generator().manual_seed(cfg.seed * 7919 + d.rank + 1)
@@ -447,6 +483,9 @@ def train(
         sampler.load_state_dict(state["ranks"][d.rank]["sampler"])
         _set_rng_state(state["ranks"][d.rank]["rng"], aug_gen)
         step = int(state["step"])
+        if int(state.get("epoch_steps", epoch_steps)) != epoch_steps:
+            raise InputError(f"{ckpt}: an epoch was {state['epoch_steps']} steps, now {epoch_steps} (batch size or "
+                             "training windows changed); resume with the same batch size and dataset")
         log.info("resumed from %s at step %d", ckpt, step)
     net = model
     if d.world > 1:
@@ -464,6 +503,12 @@ def train(
         log.info("%d train windows (episodes %s), %d val windows (episodes %s), %d parameters, world %d",
                  len(train_w), split["train"], len(val_w), split["val"],
                  sum(p.numel() for p in model.parameters()), d.world)
+        last_lr = lr_at(cfg, cfg.steps - 1, epoch_steps)
+        log.info("lr %.3g, x%.3g every %d epochs of %d steps: %.1f epochs, last lr %.3g", cfg.lr, cfg.lr_gamma,
+                 cfg.lr_step_epochs, epoch_steps, cfg.steps / epoch_steps, last_lr)
+        if last_lr < LR_FLOOR_WARN * cfg.lr:
+            log.warning("the lr schedule ends at %.2g (%.1f%% of lr %.2g) after %.0f epochs: raise lr_step_epochs or "
+                        "lr_gamma to keep learning", last_lr, 100 * last_lr / cfg.lr, cfg.lr, cfg.steps / epoch_steps)
 
     data_s = step_s = 0.0
     n_since = 0
@@ -480,9 +525,11 @@ def train(
         loss, m = net(batch)
         opt.zero_grad(set_to_none=True)
         loss.backward()
+        lr = opt.param_groups[0]["lr"]
         opt.step()
-        sched.step()
         step += 1
+        if step % epoch_steps == 0:  # an epoch boundary crossed
+            sched.step()
         if device.type == "cuda":
             torch.cuda.synchronize(device)
         t2 = time.perf_counter()
@@ -491,7 +538,7 @@ def train(
         n_since += 1
         if step % cfg.log_every == 0 or step == cfg.steps:
             rec = {"step": step, "split": "train", **{k: _mean(v, d) for k, v in m.items()},
-                   "lr": opt.param_groups[0]["lr"], "data_frac": data_s / max(step_s, 1e-12),
+                   "lr": lr, "epoch": step / epoch_steps, "data_frac": data_s / max(step_s, 1e-12),
                    "windows_per_s": cfg.batch_size * d.world * n_since / max(step_s, 1e-12)}
             data_s = step_s = 0.0
             n_since = 0
@@ -510,6 +557,7 @@ def train(
             if d.main:
                 _write_checkpoint(out, step, model, {
                     "step": step, "optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "ranks": ranks,
+                    "epoch_steps": epoch_steps,
                     "world_size": d.world, "split": split, "train_config": cfg.to_dict()}, cfg.keep_checkpoints)
             if d.world > 1:
                 dist.barrier()

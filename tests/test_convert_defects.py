@@ -95,3 +95,92 @@ def test_every_real_recording_but_the_suit_converts(glove_dir):
         assert rec.keypoints is not None and not finger_motion(rec.keypoints).static, path
         seen += 1
     assert seen >= 12
+
+
+# ------------------------------------------------------------------------------------------- 2. repeated samples
+def _synthetic_keypoints(seconds: float, fps: float, seed: int) -> Recording:
+    from vqace.data.bvh import recording_from_bvh
+    from vqace.data.synthetic import synthetic_bvh
+
+    return recording_from_bvh(synthetic_bvh(seconds=seconds, fps=fps, seed=seed), "synthetic.bvh")
+
+
+def _staircase_metrics(q: np.ndarray, truth: np.ndarray) -> tuple[int, float, float]:
+    """(frame-to-frame joint jumps over 0.1 rad, mean |second difference| (rad), mean |q - truth| (rad))."""
+    n = min(len(q), len(truth))
+    return (int((np.abs(np.diff(q, axis=0)) > 0.1).sum()), float(np.abs(np.diff(q, 2, axis=0)).mean()),
+            float(np.abs(q[:n] - truth[:n]).mean()))
+
+
+def test_repeated_samples_in_an_mcap_bag_are_not_a_staircase(tmp_path):
+    """Messages at 200 Hz whose keypoints change at 26 Hz (each message repeats the tracker's latest sample):
+    the converter resamples on the new samples only, says so, and the trajectory matches the smooth motion;
+    interpolating through the repeats (what it did before) gives jumps and several times the acceleration."""
+    from vqace.data import mcap_io as M
+    from vqace.data.resample import resample, resample_keypoints
+    from vqace.data.retarget import Retargeter
+
+    rec = _synthetic_keypoints(6.0, 120.0, seed=3)
+    updates = np.arange(0.0, rec.times[-1], 1 / 26)
+    stamps = np.arange(0.0, rec.times[-1], 1 / 200)
+    at_updates = np.stack([np.interp(updates, rec.times, c) for c in rec.keypoints.reshape(len(rec.times), -1).T], 1)
+    kp = at_updates[np.searchsorted(updates, stamps, side="right") - 1].reshape(-1, 21, 3)
+    path = M.write_mcap(tmp_path / "repeats.mcap", stamps, np.zeros((len(stamps), 11)), keypoints=kp)
+    bag = M.read_mcap(path)
+    rt = Retargeter()
+    ep = C.convert_recording(bag, C.ConvertOptions(fps=FPS), lambda: rt)
+    n_new = len(updates)
+    assert any(re.match(rf"{bag.num_frames - n_new} of {bag.num_frames} messages repeat the previous sample", n)
+               for n in ep.info["notes"]), ep.info["notes"]
+    truth = rt.retarget(resample_keypoints(rec.keypoints, rec.times, FPS)).q
+    jumps_new, acc_new, err_new = _staircase_metrics(ep.q, truth)
+    jumps_old, acc_old, err_old = _staircase_metrics(rt.retarget(resample(bag.keypoints, bag.times, FPS)).q, truth)
+    _, acc_true, _ = _staircase_metrics(truth, truth)
+    assert jumps_new == 0 and jumps_old >= 5, (jumps_new, jumps_old)
+    assert acc_new < 1.3 * acc_true and acc_old > 2.5 * acc_new, (acc_new, acc_old, acc_true)
+    assert err_new < 0.3 * err_old, (err_new, err_old)
+
+
+def test_joint_state_repeats_are_resampled_on_the_new_samples(tmp_path):
+    from vqace.data import mcap_io as M
+
+    t_new = np.arange(0.0, 2.0, 1 / 20)
+    q_new = 0.4 + 0.3 * np.sin(2 * np.pi * 0.5 * t_new)[:, None] * np.ones(11)
+    stamps = np.arange(0.0, t_new[-1] + 1e-9, 1 / 100)
+    q = q_new[np.searchsorted(t_new, stamps + 1e-9, side="right") - 1]
+    ep = C.convert_recording(M.read_mcap(M.write_mcap(tmp_path / "js.mcap", stamps, q)), C.ConvertOptions(fps=FPS),
+                             lambda: None)
+    grid = np.arange(ep.q.shape[0]) / FPS
+    np.testing.assert_allclose(ep.q[:, 3], np.interp(grid, t_new, q_new[:, 3]), atol=1e-5)
+    assert any("repeat the previous sample" in n for n in ep.info["notes"])
+
+
+# ------------------------------------------------------------------------------------------- 3. fast wrist turns
+def _rotate(points: np.ndarray, axis: np.ndarray, angle: np.ndarray, centre: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    rot = Rotation.from_rotvec(np.asarray(angle)[:, None] * axis / np.linalg.norm(axis)).as_matrix()  # (T, 3, 3)
+    return centre + np.einsum("tij,tkj->tki", rot, points[None] - centre)
+
+
+def test_fast_wrist_turn_does_not_deform_the_hand():
+    """A rigid hand turning 120 degrees about the forearm between two 30 Hz frames: resampled in the wrist frame,
+    the hand stays rigid and the retargeted joints stay put; world-frame interpolation shrinks the hand on the
+    chord and the joints spike."""
+    from vqace.data.resample import resample, resample_keypoints
+    from vqace.data.retarget import Retargeter
+
+    hand = _synthetic_keypoints(1.0, 30.0, seed=5).keypoints[10]  # one pose, held rigid
+    times = np.arange(12) / 30.0
+    angle = np.where(np.arange(12) < 6, 0.0, np.deg2rad(120.0))  # the turn happens between frames 5 and 6
+    axis = hand[9] - hand[0]  # pronation: about the forearm / middle metacarpal
+    kp = _rotate(hand, axis, angle, hand[0])
+    rec = Recording(source=Path("turn.mcap"), times=times, keypoints=kp)
+    rt = Retargeter()
+    ep = C.convert_recording(rec, C.ConvertOptions(fps=FPS), lambda: rt)
+    size = np.linalg.norm(ep.keypoints - ep.keypoints[:, :1], axis=-1)  # (T', 21) distances from the wrist
+    np.testing.assert_allclose(size, size[:1].repeat(len(size), 0), atol=1e-5)
+    spike_new = np.abs(ep.q - ep.q[0]).max()
+    world = rt.retarget(resample(kp, times, FPS)).q
+    spike_old = np.abs(world - world[0]).max()
+    assert spike_new < 0.02 and spike_old > 0.1, (spike_new, spike_old)

@@ -84,3 +84,40 @@ def test_real_recording_frame_count(glove_dir):
     np.testing.assert_allclose(out[0], rec.keypoints[0])
     # the last output frame, 236 / 50 = 4.72 s, lies 4/5 of the way from row 188 (4.700 s) to row 189 (4.725 s)
     np.testing.assert_allclose(out[-1], 0.2 * rec.keypoints[188] + 0.8 * rec.keypoints[189], atol=1e-12)
+
+
+def test_distinct_samples_skips_repeats_but_keeps_real_holds():
+    from vqace.data.resample import distinct_samples
+
+    times = np.arange(14) * 0.01
+    # updates every 3 samples (repeats), then a hold of 0.07 s (samples 6..13 equal), more than twice the 0.03 s
+    # between updates: a real hold, whose last sample is kept
+    values = np.array([0, 0, 0, 1, 1, 1, 2, 2, 2, 2, 2, 2, 2, 2], dtype=float)[:, None]
+    keep, repeats = distinct_samples(values, times)
+    assert repeats == 11
+    np.testing.assert_array_equal(keep, [0, 3, 6, 13])
+    values[9:] = 3.0  # short runs only: nothing held, the last sample kept
+    keep, repeats = distinct_samples(values, times)
+    np.testing.assert_array_equal(keep, [0, 3, 6, 9, 13])
+    assert repeats == 10
+    keep, repeats = distinct_samples(np.arange(5.0), np.arange(5.0))
+    assert repeats == 0 and keep.tolist() == [0, 1, 2, 3, 4]
+
+
+def test_resample_keypoints_exact_at_source_times_and_rigid_between():
+    from scipy.spatial.transform import Rotation
+
+    from vqace.data.resample import resample_keypoints
+
+    rng = np.random.default_rng(1)
+    hand = rng.normal(scale=0.05, size=(21, 3))
+    times = np.arange(6) * 0.1  # 10 Hz -> 50 fps: 4 new frames between source frames
+    rot = Rotation.from_rotvec(np.outer(np.deg2rad([0, 40, 100, 130, 135, 200]), [0.3, 0.9, 0.3])).as_matrix()
+    kp = np.einsum("tij,kj->tki", rot, hand) + times[:, None, None] * np.array([0.2, 0.0, -0.1])
+    out = resample_keypoints(kp, times, 50.0)
+    assert out.shape == (26, 21, 3)
+    np.testing.assert_allclose(out[::5], kp, atol=1e-12)  # the source frames come back
+    dist = np.linalg.norm(out[:, :, None] - out[:, None], axis=-1)  # (T', 21, 21) pairwise distances
+    np.testing.assert_allclose(dist, dist[:1].repeat(26, 0), atol=1e-12)  # rigid in between
+    lin = resample(kp, times, 50.0)  # world-frame interpolation cuts the chord: the hand shrinks
+    assert np.abs(np.linalg.norm(lin[:, :, None] - lin[:, None], axis=-1) - dist).max() > 0.01

@@ -219,13 +219,25 @@ def read_any(path: Path, opts: ConvertOptions) -> Recording:
     return read_bvh(path, hand=opts.hand, units=opts.units, convention=opts.convention, allow_static=opts.allow_static)
 
 
-def _resample(rec: Recording, values: np.ndarray, fps: int) -> np.ndarray:
-    from vqace.data.resample import resample
+def _resample(rec: Recording, values: np.ndarray, fps: int, notes: list[str] | None = None) -> np.ndarray:
+    """Resample keypoints (T, 21, 3) in the wrist frame, or joint values (T, 11) linearly, on the distinct samples.
+
+    Samples that repeat the previous one exactly (a bag publishing faster than its tracker updates) are left out
+    (:func:`vqace.data.resample.distinct_samples`), with a note in ``notes``.
+    """
+    from vqace.data.resample import distinct_samples, resample, resample_keypoints
 
     try:
-        out = np.asarray(resample(values, rec.times, fps))
+        keep, repeats = distinct_samples(values, rec.times)
+        interp = resample_keypoints if values.ndim == 3 else resample
+        out = np.asarray(interp(values[keep], rec.times[keep], fps))
     except ValueError as exc:  # the readers guarantee increasing finite times; say so if one did not
         raise InputError(f"{rec.source}: cannot resample to {fps} fps: {exc}") from None
+    if repeats and notes is not None:
+        what = "frames" if rec.source.suffix.lower() == ".bvh" else "messages"
+        rate = (keep.size - 1) / rec.duration if rec.duration > 0 else float("nan")
+        notes.append(f"{repeats} of {rec.num_frames} {what} repeat the previous sample; resampled on {keep.size} "
+                     f"of them (the new samples, about {rate:.0f} per second)")
     if out.shape[0] < 2:
         raise InputError(f"{rec.source}: {rec.duration:.3f} s of motion gives {out.shape[0]} frame at {fps} fps; "
                          "need at least 2")
@@ -237,7 +249,7 @@ def convert_recording(rec: Recording, opts: ConvertOptions, retargeter_factory: 
     task = opts.task or rec.source.stem
     info: dict[str, Any] = {"hand": rec.hand, "convention": rec.convention, "notes": list(rec.notes)}
     if rec.keypoints is not None:
-        kp = _resample(rec, rec.keypoints, opts.fps)  # (T', 21, 3): positions, never angles
+        kp = _resample(rec, rec.keypoints, opts.fps, info["notes"])  # (T', 21, 3): positions, never angles
         result = retargeter_factory().retarget(kp)
         q = np.asarray(result.q)
         per_frame = np.asarray(result.per_frame_err_mm, dtype=np.float64)
@@ -250,7 +262,7 @@ def convert_recording(rec: Recording, opts: ConvertOptions, retargeter_factory: 
         if opts.keypoints:
             raise InputError(f"{rec.source}: holds joint states, not keypoints; drop --keypoints to convert it")
         kp = None
-        q = _resample(rec, rec.joints, opts.fps)
+        q = _resample(rec, rec.joints, opts.fps, info["notes"])
         per_frame = None
     else:
         raise InputError(f"{rec.source}: the reader returned neither keypoints nor joints")

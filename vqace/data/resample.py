@@ -1,10 +1,20 @@
-"""Resampling recordings to the output rate: linear interpolation of keypoint positions (never of Euler angles)."""
+"""Resampling recordings to the output rate.
+
+* :func:`resample`: linear interpolation of positions or joint values (never of Euler angles).
+* :func:`resample_keypoints`: hand keypoints interpolated in the wrist's frame, the wrist's rotation by slerp, so a
+  fast wrist turn between two source frames does not deform the hand.
+* :func:`distinct_samples`: which samples to interpolate through when a source repeats samples (a ROS bag at 200 Hz
+  whose keypoints change at 26 Hz): interpolating through the repeats gives a staircase.
+"""
 
 from __future__ import annotations
 
 import math
 
 import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from vqace.data.recording import hand_frames
 
 # Frame counts like (rows - 1) * frame_time * fps land a hair below an integer in floating point.
 _EPS = 1e-9
@@ -62,3 +72,74 @@ def resample(values: np.ndarray, times: np.ndarray, fps: float) -> np.ndarray:
     w = np.clip((tq - times[i]) / (times[i + 1] - times[i]), 0.0, 1.0)
     w = w.reshape((-1,) + (1,) * (values.ndim - 1))
     return values[i] * (1.0 - w) + values[i + 1] * w
+
+
+def resample_keypoints(keypoints: np.ndarray, times: np.ndarray, fps: float) -> np.ndarray:
+    """Resample hand keypoints onto the uniform ``fps`` grid of :func:`resample`, interpolating in the wrist frame.
+
+    Each source frame's keypoints are expressed relative to the wrist in that frame's hand frame
+    (:func:`vqace.data.recording.hand_frames`: wrist -> middle MCP, pinky MCP -> index MCP); those local positions
+    are interpolated linearly, the wrist position linearly and the hand frame's rotation by slerp
+    (``scipy.spatial.transform.Slerp``), and the hand is put back together. A rigid hand that turns fast between
+    two source frames stays rigid (world-frame interpolation would cut the chord and shrink or bend it); the
+    retargeter only reads hand-frame vectors, which are now interpolated directly. At the source times the result
+    equals the input. If some frame's hand frame is degenerate (wrist and MCPs collinear), the whole recording is
+    interpolated in the world frame instead.
+
+    Args:
+        keypoints: (T, 21, 3) MANO-order keypoints.
+        times: (T,) strictly increasing seconds.
+        fps: output rate (Hz).
+
+    Returns:
+        (K, 21, 3) float64, K as for :func:`resample`.
+
+    Raises:
+        ValueError: naming the argument (shapes, times, fps).
+    """
+    kp = np.asarray(keypoints, dtype=np.float64)
+    times = np.asarray(times, dtype=np.float64)
+    if kp.ndim != 3 or kp.shape[1:] != (21, 3):
+        raise ValueError(f"keypoints: expected shape (T, 21, 3), got {kp.shape}")
+    _check_times(times, fps)
+    rot = hand_frames(kp)  # (T, 3, 3) world-from-hand
+    if kp.shape[0] < 2 or not np.isfinite(rot).all():
+        return resample(kp, times, fps)
+    wrist = kp[:, :1]
+    local = np.einsum("tji,tkj->tki", rot, kp - wrist)  # (T, 21, 3) hand frame
+    tq = np.clip(resampled_times(times, fps), times[0], times[-1])
+    rot_q = Slerp(times, Rotation.from_matrix(rot))(tq).as_matrix()  # (K, 3, 3)
+    return resample(wrist, times, fps) + np.einsum("tij,tkj->tki", rot_q, resample(local, times, fps))
+
+
+def distinct_samples(values: np.ndarray, times: np.ndarray) -> tuple[np.ndarray, int]:
+    """Indices of the samples to interpolate through when consecutive samples repeat exactly.
+
+    A repeated sample (bit-identical to the one before it) carries no new measurement: the source published faster
+    than its tracker updated. Each run of repeats is represented by its first sample (when the value was measured),
+    so interpolation runs straight between updates instead of holding and jumping. A run that lasts more than
+    twice the median time between updates is a real hold and keeps its last sample too (the value holds, then
+    moves). The last sample is always kept, so the span, and the frame count, do not change.
+
+    Args:
+        values: (T, ...) samples (keypoints or joint values).
+        times: (T,) strictly increasing seconds.
+
+    Returns:
+        (K,) increasing indices into the samples, and the number of samples that repeat the previous one.
+    """
+    values = np.asarray(values)
+    T = values.shape[0]
+    if T < 3:
+        return np.arange(T), 0
+    flat = values.reshape(T, -1)
+    same = np.concatenate([[False], np.all(flat[1:] == flat[:-1], axis=1)])  # (T,) repeats the previous sample
+    repeats = int(same.sum())
+    if repeats == 0:
+        return np.arange(T), 0
+    first = np.flatnonzero(~same)  # (D,) the updates
+    typical = float(np.median(np.diff(times[first]))) if first.size > 1 else float("inf")
+    last = np.append(first[1:] - 1, T - 1)  # the last sample of each run: the one before the next update
+    hold = times[last] - times[first] > 2.0 * typical
+    keep = np.union1d(np.concatenate([first, last[hold]]), [T - 1])
+    return keep, repeats

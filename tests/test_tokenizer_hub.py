@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -100,31 +101,68 @@ def test_from_repo_id_uses_offline_cache(trained, tmp_path, monkeypatch):
         VQACETokenizer.from_pretrained("someone/missing")
 
 
-def test_push_to_hub_patched(trained, monkeypatch):
-    from huggingface_hub import HfApi
+def _patch_hf_api(monkeypatch) -> dict:
+    """Replace HfApi's network calls by recorders; returns the dict they fill (``token`` from ``HfApi(token=)``)."""
+    from huggingface_hub import HfApi, RepoUrl
 
-    calls = {}
+    calls: dict = {}
 
     def create_repo(self, repo_id, **kw):
-        calls["create"] = (repo_id, kw)
-        return f"https://huggingface.co/{repo_id}"
+        calls["create"] = (repo_id, {**kw, "token": self.token})
+        return RepoUrl(f"https://huggingface.co/{repo_id if '/' in repo_id else 'me/' + repo_id}")  # as the hub
+
+    def create_branch(self, repo_id, *, branch, **kw):
+        calls["branch"] = (repo_id, branch, kw)
 
     def upload_folder(self, *, repo_id, folder_path, **kw):
         folder = Path(folder_path)
-        calls["upload"] = (repo_id, kw, {p.name: p.read_bytes() for p in folder.iterdir()})
+        calls["upload"] = (repo_id, {**kw, "token": self.token}, {p.name: p.read_bytes() for p in folder.iterdir()})
         return "commit-info"
 
     monkeypatch.setattr(HfApi, "create_repo", create_repo)
+    monkeypatch.setattr(HfApi, "create_branch", create_branch)
     monkeypatch.setattr(HfApi, "upload_folder", upload_folder)
-    info = trained.push_to_hub("someone/vqace-tok", private=True, commit_message="v1", extra=EXTRA)
+    return calls
+
+
+def test_push_to_hub_patched(trained, monkeypatch):
+    calls = _patch_hf_api(monkeypatch)
+    info = trained.push_to_hub("someone/vqace-tok", private=True, commit_message="v1", extra=EXTRA, token="hf_x",
+                               branch="dev", create_pr=True)
     assert info == "commit-info"
-    assert calls["create"][0] == "someone/vqace-tok" and calls["create"][1]["private"] is True
-    assert calls["create"][1]["exist_ok"] is True
+    repo, kw = calls["create"]
+    assert repo == "someone/vqace-tok" and kw["private"] is True and kw["exist_ok"] is True
+    assert kw["token"] == "hf_x" and kw["repo_type"] == "model"
+    assert calls["branch"][:2] == ("someone/vqace-tok", "dev")  # a new branch is created before the upload
     repo, kw, files = calls["upload"]
-    assert repo == "someone/vqace-tok" and kw["commit_message"] == "v1"
+    assert repo == "someone/vqace-tok" and kw["commit_message"] == "v1" and kw["token"] == "hf_x"
+    assert kw["revision"] == "dev" and kw["create_pr"] is True and kw["repo_type"] == "model"
     assert set(files) == {"config.json", "model.safetensors", "README.md", "training.json"}
     assert b'VQACETokenizer.from_pretrained("someone/vqace-tok")' in files["README.md"]
-    assert json.loads(files["config.json"]) == trained.config.to_dict()
+    assert json.loads(files["config.json"]) == {"type": "vqace", **trained.config.to_dict()}
+    assert json.loads(files["training.json"]) == EXTRA
+
+
+def test_push_to_hub_defaults_follow_the_mixin(trained, monkeypatch, tmp_path):
+    """private=None (the hub's default), no branch (main), no PR; save_pretrained(push_to_hub=True) pushes too."""
+    from huggingface_hub import PyTorchModelHubMixin
+
+    assert isinstance(trained, PyTorchModelHubMixin)
+    calls = _patch_hf_api(monkeypatch)
+    trained.push_to_hub("someone/vqace-tok")
+    assert calls["create"][1]["private"] is None and calls["create"][1]["token"] is None
+    assert "branch" not in calls
+    assert calls["upload"][1]["revision"] is None and calls["upload"][1]["create_pr"] is None
+    assert "training.json" not in calls["upload"][2]
+    calls.clear()
+    out = trained.save_pretrained(tmp_path / "tok", push_to_hub=True, repo_id="someone/other", extra=EXTRA,
+                                  commit_message="from save", private=False)
+    assert out == "commit-info" and (tmp_path / "tok" / "training.json").is_file()
+    assert calls["create"][0] == "someone/other" and calls["create"][1]["private"] is False
+    assert calls["upload"][1]["commit_message"] == "from save" and "training.json" in calls["upload"][2]
+    calls.clear()
+    trained.save_pretrained(tmp_path / "my-tok", push_to_hub=True)  # repo id defaults to the folder's name
+    assert calls["create"][0] == "my-tok" and calls["upload"][0] == "me/my-tok"  # the hub completes the owner
 
 
 def test_missing_file(trained, tmp_path):
@@ -176,3 +214,107 @@ def test_joint_names_must_match(trained, tmp_path):
         trained.check_compatible(swapped, where="my_env")
     with pytest.raises(CompatibilityError, match="fps 30"):
         trained.check_compatible(joints.JOINT_NAMES, fps=30, where="my_env")
+
+
+# ---------------------------------------------------------------------------------------------- mixin conventions
+def test_config_has_type_and_old_folders_still_load(trained, tmp_path):
+    trained.save_pretrained(tmp_path / "new")
+    cfg = json.loads((tmp_path / "new" / "config.json").read_text())
+    assert cfg["type"] == "vqace" and next(iter(cfg)) == "type"
+    # a folder saved before the field existed: no "type"
+    old = tmp_path / "old"
+    trained.save_pretrained(old)
+    cfg.pop("type")
+    (old / "config.json").write_text(json.dumps(cfg))
+    _same_outputs(trained, VQACETokenizer.from_pretrained(old))
+    # another model's config is refused in one line naming the file
+    (old / "config.json").write_text(json.dumps({**cfg, "type": "act"}))
+    with pytest.raises(InputError, match=r"old/config\.json: type 'act' is not a VQ-ACE tokenizer"):
+        VQACETokenizer.from_pretrained(old)
+
+
+def test_corrupt_files_are_one_line_errors(trained, tmp_path):
+    trained.save_pretrained(tmp_path)
+    (tmp_path / "config.json").write_text("{not json")
+    with pytest.raises(InputError, match=r"config\.json: not valid JSON"):
+        VQACETokenizer.from_pretrained(tmp_path)
+    trained.save_pretrained(tmp_path)
+    (tmp_path / "model.safetensors").write_bytes(b"\x00" * 16)
+    with pytest.raises(InputError, match=r"model\.safetensors: cannot read safetensors file") as exc:
+        VQACETokenizer.from_pretrained(tmp_path)
+    assert "\n" not in str(exc.value).strip()
+
+
+def test_repo_id_through_patched_snapshot_download(trained, tmp_path, monkeypatch):
+    """from_pretrained(repo id, revision, cache_dir, force_download, token, local_files_only) reaches the hub call."""
+    import huggingface_hub
+
+    src = trained.save_pretrained(tmp_path / "snapshot", extra=EXTRA)
+    seen = {}
+
+    def snapshot_download(**kw):
+        seen.update(kw)
+        return str(src)
+
+    monkeypatch.setattr(huggingface_hub, "snapshot_download", snapshot_download)
+    loaded = VQACETokenizer.from_pretrained("someone/vqace-tok", revision="v1", cache_dir=tmp_path / "cache",
+                                            force_download=True, token="hf_x", local_files_only=True)
+    _same_outputs(trained, loaded)
+    assert seen["repo_id"] == "someone/vqace-tok" and seen["revision"] == "v1" and seen["repo_type"] == "model"
+    assert seen["cache_dir"] == tmp_path / "cache" and seen["force_download"] is True
+    assert seen["token"] == "hf_x" and seen["local_files_only"] is True
+    assert set(seen["allow_patterns"]) == {"config.json", "model.safetensors", "README.md", "training.json"}
+
+
+def test_local_files_only_without_cache_is_one_line(tmp_path, monkeypatch):
+    from huggingface_hub import constants
+
+    monkeypatch.setattr(constants, "HF_HUB_OFFLINE", False)
+    with pytest.raises(InputError, match=r"someone/absent: not in the local hub cache .*local_files_only=True"):
+        VQACETokenizer.from_pretrained("someone/absent", cache_dir=tmp_path / "empty", local_files_only=True)
+
+
+def test_map_location(trained, tmp_path):
+    trained.save_pretrained(tmp_path)
+    on_meta = VQACETokenizer.from_pretrained(tmp_path, map_location="meta")
+    assert {p.device.type for p in on_meta.parameters()} == {"meta"}
+    assert {b.device.type for b in on_meta.buffers()} == {"meta"}
+    on_cpu = VQACETokenizer.from_pretrained(tmp_path, map_location=torch.device("cpu"))
+    assert {p.device.type for p in on_cpu.parameters()} == {"cpu"}
+    with pytest.raises(InputError, match="map_location: 'gpu0' is not a torch device"):
+        VQACETokenizer.from_pretrained(tmp_path, map_location="gpu0")
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_map_location_cuda(trained, tmp_path):
+    trained.save_pretrained(tmp_path)
+    tok = VQACETokenizer.from_pretrained(tmp_path, map_location="cuda")
+    assert {p.device.type for p in tok.parameters()} == {"cuda"}
+    q, idx = torch.rand(3, 11), torch.randint(0, 4, (3, 5))
+    assert torch.allclose(tok.decode(q.cuda(), idx.cuda()).cpu(), trained.decode(q, idx), atol=1e-5)
+
+
+def test_published_files_hold_no_local_paths(trained, tmp_path, monkeypatch):
+    """Dataset and output paths recorded by a training run appear as their last component only."""
+    home = os.path.expanduser("~")
+    data = tmp_path / "data" / "glove-lerobot"
+    extra = {"dataset": str(data), "split": {"train": [0, 1], "val": [2]},
+             "train_config": {"dataset": str(data), "output_dir": str(tmp_path / "runs" / "tok"),
+                              "config": Path(home) / "cfg" / "train.yaml", "resume": False},
+             "command": f"python recipes/train_tokenizer.py --dataset {data} --output-dir={tmp_path}/runs/tok",
+             "home": home, "hub_dataset": "someone/glove-hand", "source": "../shared/data/glove/x.bvh",
+             "link": "https://huggingface.co/someone/glove-hand"}
+    out = trained.save_pretrained(tmp_path / "ckpt", extra=extra)
+    calls = _patch_hf_api(monkeypatch)
+    trained.push_to_hub("someone/vqace-tok", extra=extra)
+    published = {name: (out / name).read_text() for name in ("README.md", "training.json", "config.json")}
+    published.update({f"hub:{k}": v.decode() for k, v in calls["upload"][2].items() if k != "model.safetensors"})
+    for name, text in published.items():
+        assert str(tmp_path) not in text and home not in text, name
+    record = json.loads(published["training.json"])
+    assert record["dataset"] == "glove-lerobot" and record["train_config"]["output_dir"] == "tok"
+    assert record["train_config"]["config"] == "train.yaml" and record["home"] == "<local path>"
+    assert record["command"] == "python recipes/train_tokenizer.py --dataset glove-lerobot --output-dir=tok"
+    assert record["hub_dataset"] == "someone/glove-hand" and record["source"] == "../shared/data/glove/x.bvh"
+    assert record["link"] == "https://huggingface.co/someone/glove-hand" and record["split"] == extra["split"]
+    assert "Dataset: glove-lerobot." in published["README.md"]

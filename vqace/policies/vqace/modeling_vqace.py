@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from huggingface_hub import PyTorchModelHubMixin
 from torch import Tensor, nn
 
 from vqace import keys
@@ -58,7 +59,8 @@ def _stats_tensor(stats: Mapping[str, Any] | None, key: str, default: np.ndarray
     return t
 
 
-class VQACETokenizer(nn.Module):
+class VQACETokenizer(nn.Module, PyTorchModelHubMixin, library_name="vqace", license="apache-2.0",
+                     pipeline_tag="robotics", tags=["robotics", "vq-ace", "action-tokenizer"]):
     """VQ-ACE: encode (q_t, a_{t+1..t+n}) into ``num_tokens`` code indices, decode them back to an action chunk.
 
     Args:
@@ -409,25 +411,82 @@ class VQACETokenizer(nn.Module):
         if fps is not None and abs(float(fps) - self.config.fps) > 1e-6:
             raise CompatibilityError(f"{where}: fps {fps} does not match the tokenizer's {self.config.fps}")
 
-    # ------------------------------------------------------------------ hub
-    def save_pretrained(self, directory: str | Path, *, extra: dict | None = None) -> Path:
-        """Write ``config.json``, ``model.safetensors``, ``README.md`` (and ``training.json`` from ``extra``)."""
+    # ------------------------------------------------------------------ hub (PyTorchModelHubMixin's API)
+    def save_pretrained(self, save_directory: str | Path, *, extra: dict | None = None, repo_id: str | None = None,
+                        push_to_hub: bool = False, **push_to_hub_kwargs: Any) -> Any:
+        """Write ``config.json`` (with ``"type": "vqace"``), ``model.safetensors``, ``README.md`` (the card) and,
+        from ``extra``, ``training.json``; absolute local paths in ``extra`` are reduced to their last component.
+
+        Args:
+            save_directory: The folder (created if needed).
+            extra: Training metadata (dataset, split, metrics) for ``training.json`` and the card.
+            repo_id: Hub repo to push to when ``push_to_hub`` (default: the folder's name, as the mixin does).
+            push_to_hub: Also upload the folder (:meth:`push_to_hub`, which takes ``push_to_hub_kwargs``).
+
+        Returns:
+            The folder's path; with ``push_to_hub=True``, :meth:`push_to_hub`'s result instead (as the mixin).
+        """
         from vqace.policies.vqace import hub
 
-        return hub.save_pretrained(self, directory, extra=extra)
+        path = hub.save_pretrained(self, save_directory, extra=extra, repo_id=repo_id)
+        if push_to_hub:
+            return self.push_to_hub(repo_id or Path(save_directory).name, extra=extra, **push_to_hub_kwargs)
+        return path
+
+    def _save_pretrained(self, save_directory: Path) -> None:
+        """The mixin's hook, for code that calls ``ModelHubMixin.save_pretrained`` generically."""
+        from vqace.policies.vqace import hub
+
+        hub.save_pretrained(self, save_directory)
 
     @classmethod
-    def from_pretrained(cls, path_or_repo_id: str | Path, *, revision: str | None = None,
-                        expected_joint_names=None) -> VQACETokenizer:
-        """Load from a local folder or a hub repo id (the local cache when ``HF_HUB_OFFLINE=1``); eval mode."""
+    def from_pretrained(cls, pretrained_model_name_or_path: str | Path, *, force_download: bool = False,
+                        token: str | bool | None = None, cache_dir: str | Path | None = None,
+                        local_files_only: bool = False, revision: str | None = None,
+                        map_location: str | torch.device = "cpu", expected_joint_names=None) -> VQACETokenizer:
+        """Load from a local folder or a hub repo id, in eval mode, on ``map_location``.
+
+        Args:
+            pretrained_model_name_or_path: A checkpoint folder, or a hub repo id ``"owner/name"`` (fetched with
+                ``snapshot_download``, which reads the local cache when ``HF_HUB_OFFLINE=1``).
+            force_download, token, cache_dir, local_files_only, revision: As ``ModelHubMixin.from_pretrained``.
+            map_location: Device the model is put on (``"cpu"``, ``"cuda:0"``, a ``torch.device``).
+            expected_joint_names: Raise :class:`CompatibilityError` unless the checkpoint's joints are these.
+
+        Raises:
+            InputError: One line naming the folder/file/repo: missing or corrupt files, unknown config fields,
+                a ``type`` other than ``"vqace"``, a repo that cannot be fetched.
+            CompatibilityError: Tensors that do not match the config; joint names differ from the expected.
+        """
         from vqace.policies.vqace import hub
 
-        return hub.from_pretrained(cls, path_or_repo_id, revision=revision,
-                                   expected_joint_names=expected_joint_names)
+        return hub.from_pretrained(cls, pretrained_model_name_or_path, revision=revision, cache_dir=cache_dir,
+                                   force_download=force_download, token=token, local_files_only=local_files_only,
+                                   map_location=map_location, expected_joint_names=expected_joint_names)
 
-    def push_to_hub(self, repo_id: str, *, private: bool = False,
-                    commit_message: str = "Upload VQ-ACE tokenizer", extra: dict | None = None):
-        """Create (if needed) the model repo ``repo_id`` and upload the :meth:`save_pretrained` folder to it."""
+    @classmethod
+    def _from_pretrained(cls, *, model_id: str, revision: str | None, cache_dir: str | Path | None,
+                         force_download: bool, local_files_only: bool, token: str | bool | None,
+                         map_location: str | torch.device = "cpu", **_: Any) -> VQACETokenizer:
+        """The mixin's hook, for code that calls ``ModelHubMixin.from_pretrained`` generically."""
+        return cls.from_pretrained(model_id, revision=revision, cache_dir=cache_dir, force_download=force_download,
+                                   token=token, local_files_only=local_files_only, map_location=map_location)
+
+    def push_to_hub(self, repo_id: str, *, commit_message: str = "Upload VQ-ACE tokenizer",
+                    private: bool | None = None, token: str | None = None, branch: str | None = None,
+                    create_pr: bool | None = None, allow_patterns: list[str] | str | None = None,
+                    ignore_patterns: list[str] | str | None = None, delete_patterns: list[str] | str | None = None,
+                    extra: dict | None = None) -> Any:
+        """Create (if needed) the model repo ``repo_id`` and upload the :meth:`save_pretrained` folder to it.
+
+        Args as ``ModelHubMixin.push_to_hub`` (``private=None``: the hub's default; ``branch`` is created from
+        ``main`` if missing; ``create_pr`` opens a pull request against it), plus ``extra`` for ``training.json``.
+
+        Returns:
+            ``HfApi.upload_folder``'s ``CommitInfo``.
+        """
         from vqace.policies.vqace import hub
 
-        return hub.push_to_hub(self, repo_id, private=private, commit_message=commit_message, extra=extra)
+        return hub.push_to_hub(self, repo_id, commit_message=commit_message, private=private, token=token,
+                               branch=branch, create_pr=create_pr, allow_patterns=allow_patterns,
+                               ignore_patterns=ignore_patterns, delete_patterns=delete_patterns, extra=extra)

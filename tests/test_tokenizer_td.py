@@ -124,3 +124,99 @@ def test_in_a_torchrl_collector(tok):
     ref = tok.decode_short(b[keys.Q].reshape(8, 11), b[keys.TOKEN].reshape(8)).reshape(2, 4, 10, 11)
     assert torch.allclose(b[keys.DECODED], ref, atol=1e-5)
     assert torch.allclose(b["next", keys.Q], ref[:, :, -1].clamp(0, 1), atol=1e-6)
+
+
+# ---------------------------------------------------------------------------------------------- a frozen prior
+def _dropout_tok(**over) -> VQACETokenizer:
+    """A fresh tokenizer with dropout (the modules freeze in place, so each test gets its own)."""
+    torch.manual_seed(0)
+    return VQACETokenizer(VQACEConfig.small(dropout=0.1, **over)).eval()
+
+
+def _actor(tok: VQACETokenizer, **kw) -> TensorDictSequential:
+    """A policy: a trainable head picks the tokens, the tokenizer decodes them."""
+    from tensordict.nn import TensorDictModule
+
+    class Head(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.lin = torch.nn.Linear(11, 5 * 4)
+            self.drop = torch.nn.Dropout(0.5)
+
+        def forward(self, q):
+            return self.drop(self.lin(q)).reshape(*q.shape[:-1], 5, 4).argmax(-1)
+
+    return TensorDictSequential(TensorDictModule(Head(), in_keys=[keys.Q], out_keys=[keys.TOKENS]),
+                                decode_module(tok, **kw))
+
+
+def _decode_twice(actor) -> tuple[torch.Tensor, torch.Tensor]:
+    td = TensorDict({keys.Q: torch.rand(8, 11, generator=torch.Generator().manual_seed(1)),
+                     keys.TOKENS: torch.randint(0, 4, (8, 5), generator=torch.Generator().manual_seed(2))},
+                    batch_size=[8])
+    dec = actor[-1]
+    return dec(td.clone())[keys.DECODED], dec(td.clone())[keys.DECODED]
+
+
+def test_actor_train_leaves_a_frozen_prior_in_eval_mode():
+    tok = _dropout_tok()
+    actor = _actor(tok).train()
+    assert actor[0].module.drop.training and actor[-1].module.training  # the rest of the actor trains
+    assert not tok.training and not any(m.training for m in tok.modules())
+    a, b = _decode_twice(actor)
+    assert torch.equal(a, b)
+    td = TensorDict({keys.Q: torch.rand(8, 11, generator=torch.Generator().manual_seed(1)),
+                     keys.TOKENS: torch.randint(0, 4, (8, 5), generator=torch.Generator().manual_seed(2))},
+                    batch_size=[8])
+    assert torch.equal(a, tok.decode(td[keys.Q], td[keys.TOKENS]))
+    actor.eval()
+    assert torch.equal(_decode_twice(actor)[0], a)
+
+
+def test_trainable_prior_follows_the_actor_as_before():
+    tok = _dropout_tok()
+    actor = _actor(tok, trainable=True).train()
+    assert tok.training
+    a, b = _decode_twice(actor)
+    assert not torch.equal(a, b)  # dropout on in the decoder: what trainable=False prevents
+    actor.eval()
+    assert not tok.training and torch.equal(*_decode_twice(actor))
+
+
+def test_frozen_prior_parameters_are_not_trainable():
+    tok = _dropout_tok()
+    actor = _actor(tok)
+    trainable = [p for p in actor.parameters() if p.requires_grad]
+    ids = {id(p) for p in tok.parameters()}
+    assert trainable and not any(id(p) in ids for p in trainable)
+    assert {id(p) for p in trainable} == {id(p) for p in actor[0].parameters()}  # only the head's
+    assert len(list(actor.parameters())) == len(list(actor[0].parameters())) + len(ids)  # still a submodule
+    # autoencoder_module and the encoder are frozen the same way; trainable=True leaves requires_grad alone
+    for mod in (autoencoder_module(_dropout_tok()), encode_module(_dropout_tok()), decode_short_module(_dropout_tok())):
+        assert not [p for p in mod.parameters() if p.requires_grad]
+    tok2 = _dropout_tok()
+    mod = autoencoder_module(tok2, trainable=True)
+    assert len([p for p in mod.parameters() if p.requires_grad]) == len(list(tok2.parameters()))
+
+
+def test_a_tokenizer_in_training_mode_is_run_in_eval_and_left_as_it_was(caplog):
+    tok = _dropout_tok().train()
+    tok.quantizer.eval()  # a mixed state that must come back exactly
+    modes = [m.training for m in tok.modules()]
+    with caplog.at_level("WARNING", logger="vqace.policies.vqace.tdmodules"):
+        mod = decode_module(tok)
+    assert "freezing a tokenizer that is in training mode" in caplog.text and "trainable=True" in caplog.text
+    td = TensorDict({keys.Q: torch.rand(4, 11), keys.TOKENS: torch.randint(0, 4, (4, 5))}, batch_size=[4])
+    a, b = mod(td.clone())[keys.DECODED], mod(td.clone())[keys.DECODED]
+    assert torch.equal(a, b)
+    assert [m.training for m in tok.modules()] == modes
+    tok.eval()
+    assert torch.equal(a, tok.decode(td[keys.Q], td[keys.TOKENS]))
+
+
+def test_short_module_length_defaults_to_the_config():
+    tok = _dropout_tok(short_chunk_steps=7)
+    td = TensorDict({keys.Q: torch.rand(3, 11), keys.TOKEN: torch.tensor([0, 1, 2])}, batch_size=[3])
+    out = decode_short_module(tok)(td)[keys.DECODED]
+    assert out.shape == (3, 7, 11) and torch.equal(out, tok.decode_short(td[keys.Q], td[keys.TOKEN]))
+    assert decode_short_module(tok, num_steps=3)(td)[keys.DECODED].shape == (3, 3, 11)

@@ -126,7 +126,9 @@ class SamplingPlanner(TensorDictModuleBase):
         states = np.repeat(state, k, axis=0)
         goals = np.repeat(goal, k, axis=0)
         self.evaluations += n * k
-        return self.evaluator.evaluate(states, controls.reshape(n * k, *controls.shape[2:]), goals)
+        ev = self.evaluator.evaluate(states, controls.reshape(n * k, *controls.shape[2:]), goals)
+        self.last_controls, self.last_evaluation = controls, ev  # the latest iteration, for tests and plots
+        return ev
 
     # ------------------------------------------------------------------ TorchRL interface
     def reset_plans(self) -> None:

@@ -195,6 +195,13 @@ class LatentSampling(SamplingPlanner):
         return slide
 
     # ------------------------------------------------------------------ one iteration
+    def sample_theta(self, nominal: np.ndarray, changed: np.ndarray) -> np.ndarray:
+        """Noise-spline candidates ``(n, K, P, 11)`` from the plans' knots ``nominal`` ``(n, P, 11)``: candidate 0
+        the plan's, the others ``N(theta, sigma^2)`` where ``changed`` ``(n, K)`` is False, ``N(0, sigma^2)``
+        where the candidate's tokens differ from the plan's."""
+        mean = np.where(changed[:, :, None, None], 0.0, nominal[:, None])
+        return self.theta.perturb(nominal, changed.shape[1], self.theta_std, self.rng, mean=mean)
+
     def _iterate(self, ids, state, goal, elapsed):
         cfg, k, n = self.config, self.config.num_samples, len(ids)
         now = state[:, 0]
@@ -243,9 +250,7 @@ class LatentSampling(SamplingPlanner):
                 base[j, cached] = self.decoded[ids[j], steps[j]]
             if (~cached).any():
                 base[j, ~cached] = decoded[w[~cached]][:, steps[j] - start]
-        theta_nom = self.theta.shifted(ids, elapsed)  # (n, P, 11)
-        mean = np.where(changed[:, :, None, None], 0.0, theta_nom[:, None])
-        theta = self.theta.perturb(theta_nom, k, self.theta_std, self.rng, mean=mean)  # (n, K, P, 11)
+        theta = self.sample_theta(self.theta.shifted(ids, elapsed), changed)  # (n, K, P, 11)
         hand = base + self.theta.values(theta)
         parts = [hand]
         if self.has_other:

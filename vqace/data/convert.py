@@ -36,7 +36,8 @@ from vqace.hand import joints as J
 log = logging.getLogger(__name__)
 
 PROG = "vqace-convert-glove"
-SUFFIXES = (".bvh", ".mcap")
+#: Recording file types, by how the name ends (case-insensitive): BVH, MCAP, Leap Motion JSON (plain or lz-string).
+SUFFIXES = (".bvh", ".mcap", ".json", ".json.lz")
 #: The closing summary lists at most this many episodes one by one.
 MAX_SUMMARY_EPISODES = 12
 
@@ -168,8 +169,32 @@ class ConvertSummary:
         return out
 
 
+def recording_suffix(path: Path) -> str | None:
+    """The entry of :data:`SUFFIXES` the file name ends with (the longest), or None."""
+    name = path.name.lower()
+    matches = [s for s in SUFFIXES if name.endswith(s)]
+    return max(matches, key=len) if matches else None
+
+
+def _found_recording(path: Path) -> bool:
+    """A file met in a folder search that is a recording: a recording suffix, and for plain ``.json`` a Leap
+    recording's keys near the start (so a config or skeleton-map JSON beside the recordings is passed over)."""
+    kind = recording_suffix(path)
+    if kind != ".json":
+        return kind is not None
+    try:
+        with open(path, "rb") as f:
+            head = f.read(65536)
+    except OSError:
+        return True  # collect_inputs reports it as unreadable
+    if b'"frames"' in head or b'"formatVersion"' in head:
+        return True
+    log.info("%s: skipped (a .json file that is no Leap Motion recording)", path)
+    return False
+
+
 def collect_inputs(paths: Sequence[str | Path]) -> list[Path]:
-    """Expand files and folders (searched recursively for ``*.bvh`` / ``*.mcap``) into a sorted, unique file list.
+    """Expand files and folders (searched recursively for :data:`SUFFIXES`) into a sorted, unique file list.
 
     Raises:
         InputError: a path is missing, unreadable, of an unsupported type, or a folder holds no recordings.
@@ -182,11 +207,11 @@ def collect_inputs(paths: Sequence[str | Path]) -> list[Path]:
         if not os.access(p, os.R_OK):
             raise InputError(f"{p}: cannot read (permission denied)")
         if p.is_dir():
-            found = sorted(f for f in p.rglob("*") if f.is_file() and f.suffix.lower() in SUFFIXES)
+            found = sorted(f for f in p.rglob("*") if f.is_file() and _found_recording(f))
             if not found:
-                raise InputError(f"{p}: folder holds no {' or '.join(SUFFIXES)} recordings")
+                raise InputError(f"{p}: folder holds no {', '.join(SUFFIXES)} recordings")
             files.extend(found)
-        elif p.suffix.lower() in SUFFIXES:
+        elif recording_suffix(p) is not None:
             files.append(p)
         else:
             raise InputError(f"{p}: unsupported file type {p.suffix or '(none)'!r}; expected {', '.join(SUFFIXES)}")
@@ -205,7 +230,12 @@ def collect_inputs(paths: Sequence[str | Path]) -> list[Path]:
 
 def read_any(path: Path, opts: ConvertOptions) -> Recording:
     """Read one recording with the reader its suffix calls for."""
-    if path.suffix.lower() == ".mcap":
+    kind = recording_suffix(path)
+    if kind in (".json", ".json.lz"):
+        from vqace.data.leap_json import read_leap_json
+
+        return read_leap_json(path, hand=opts.hand, allow_static=opts.allow_static)
+    if kind == ".mcap":
         return mcap_io.read_mcap(
             path,
             topic=opts.topic,

@@ -85,6 +85,7 @@ class SamplingPlanner(TensorDictModuleBase):
         self.num_envs = 0
         self.iterations = 0  # planning iterations run (all envs of one call count once)
         self.evaluations = 0  # candidate rollouts run
+        self.episode_starts = 0  # plans started over (first call and every detected reset)
 
     # ------------------------------------------------------------------ subclass hooks
     def _allocate(self, n: int) -> None:
@@ -168,6 +169,7 @@ class SamplingPlanner(TensorDictModuleBase):
         if reset.any():
             ids = np.flatnonzero(reset)
             self._start(ids, state[ids], goal[ids])
+            self.episode_starts += len(ids)
             self.plan_time[ids] = now[ids]
             self.hold_left[ids] = 0
         due = self.hold_left <= 0

@@ -184,3 +184,59 @@ def test_fast_wrist_turn_does_not_deform_the_hand():
     world = rt.retarget(resample(kp, times, FPS)).q
     spike_old = np.abs(world - world[0]).max()
     assert spike_new < 0.02 and spike_old > 0.1, (spike_new, spike_old)
+
+
+# --------------------------------------------------------------------------- 5. which joint bends: a pinky sweep
+def _open_hand() -> np.ndarray:
+    """(21, 3) a human hand (the synthetic generator's most open frame) with every finger straightened along its
+    metacarpal (wrist -> MCP), bone lengths kept."""
+    from vqace.data.retarget import human_flexion
+
+    kp = _synthetic_keypoints(3.0, 60.0, seed=0).keypoints
+    hand = kp[np.argmin(human_flexion(kp).sum(axis=1))].copy()
+    for mcp in (5, 9, 13, 17):
+        along = (hand[mcp] - hand[0]) / np.linalg.norm(hand[mcp] - hand[0])
+        for k in range(mcp, mcp + 3):
+            hand[k + 1] = hand[k] + np.linalg.norm(hand[k + 1] - hand[k]) * along
+    return hand
+
+
+def _finger_sweep(hand: np.ndarray, mcp: int, joint: int, degrees: float, frames: int = 60) -> np.ndarray:
+    """(frames, 21, 3): one finger flexed from straight to ``degrees`` at one joint (0 = MCP, 1 = PIP) only, about
+    the hand's lateral axis, towards the palm."""
+    from vqace.data.recording import hand_frames
+    from vqace.data.retarget import Retargeter
+
+    frame = hand_frames(hand[None])[0]
+    towards_palm = Retargeter()._flex_sign * frame[:, 2]
+    lateral = frame[:, 0]
+    pivot = mcp + joint
+    out = np.repeat(hand[None], frames, axis=0)
+    for sign in (1.0, -1.0):  # the rotation sense that moves the tip towards the palm
+        rotated = _rotate(hand[pivot + 1 : mcp + 4], sign * lateral, np.deg2rad(np.linspace(0, degrees, frames)),
+                          hand[pivot])  # fmt: skip
+        if (rotated[-1, -1] - hand[mcp + 3]) @ towards_palm > 0:
+            out[:, pivot + 1 : mcp + 4] = rotated
+            return out
+    raise AssertionError("no rotation sense flexes the finger")
+
+
+@pytest.mark.parametrize("joint", [0, 1])
+def test_pinky_flexion_at_one_joint_bends_the_matching_robot_joint(joint):
+    """The human pinky bends at the MCP only (or at the PIP only): the robot's pinky bends its MCP (its PIP), not
+    the other one. Fingertip keyvectors alone got the MCP sweep wrong (the robot's pinky is longer than the scaled
+    human's and cannot spread sideways, so the tip was reached by bending the PIP)."""
+    from vqace.data.retarget import Retargeter
+    from vqace.hand import joints as J
+
+    kp = _finger_sweep(_open_hand(), 17, joint, 75.0)
+    rec = Recording(source=Path("pinky_sweep.npz"), times=np.arange(len(kp)) / FPS, keypoints=kp)
+    rt = Retargeter()
+    ep = C.convert_recording(rec, C.ConvertOptions(fps=FPS), lambda: rt)
+    mcp, pip = ep.q[:, J.JOINT_NAMES.index("root2pinky_pp")], ep.q[:, J.JOINT_NAMES.index("pinky_pp2mp")]
+    bent, other = (mcp, pip) if joint == 0 else (pip, mcp)
+    assert bent[-1] > 0.5 and np.abs(other).max() < 0.1, (mcp[[0, 30, -1]], pip[[0, 30, -1]])
+    assert np.corrcoef(np.arange(len(bent)), bent)[0, 1] > 0.95  # bends steadily with the human
+    if joint == 0:  # without the split term: the old defect, most of the bend at the PIP
+        old = Retargeter(angle_weight=0.0).retarget(kp).q
+        assert old[-1, J.JOINT_NAMES.index("pinky_pp2mp")] > 0.3

@@ -86,9 +86,10 @@ def _smooth_q(T: int, seed: int = 0) -> np.ndarray:
 
 
 def test_recovers_known_motion_through_rigid_motion_and_scale(own_model):
-    """Keypoints made from the robot's own FK at known q (then moved and scaled) are fitted exactly."""
+    """Keypoints made from the robot's own FK at known q (then moved and scaled) are fitted exactly (keyvectors
+    alone: the synthetic keypoints carry tips only, their PIP points stay at q = 0, so no split term)."""
     q_true = _smooth_q(400, seed=3)
-    rt = Retargeter(own_model, scale=1.25, smooth_weight=0.0)
+    rt = Retargeter(own_model, scale=1.25, smooth_weight=0.0, angle_weight=0.0)
     kp = _human_from_robot(rt, q_true, 1.25, seed=4)
     res = rt.retarget(kp)
     assert isinstance(res, RetargetResult)
@@ -113,11 +114,11 @@ def test_scale_calibration_from_hand_size(own_model):
 
 def test_default_smoothing_stays_accurate_and_damps_noise(own_model):
     q_true = _smooth_q(300, seed=7)
-    rt0 = Retargeter(own_model, scale=1.0, smooth_weight=0.0)
+    rt0 = Retargeter(own_model, scale=1.0, smooth_weight=0.0, angle_weight=0.0)  # tips only: no split term
     kp = _human_from_robot(rt0, q_true, 1.0, seed=8)
     kp += np.random.default_rng(9).normal(0, 0.002, kp.shape)  # 2 mm tracking noise
     raw = rt0.retarget(kp)
-    smooth = Retargeter(own_model, scale=1.0).retarget(kp)  # the default smoothing
+    smooth = Retargeter(own_model, scale=1.0, angle_weight=0.0).retarget(kp)  # the default smoothing
     jerk = lambda q: np.abs(np.diff(q[:, 3:], n=2, axis=0)).mean()  # noqa: E731  (frame-to-frame noise)
     assert jerk(smooth.q) < 0.7 * jerk(raw.q)
     assert smooth.err_mean_mm < raw.err_mean_mm + 2.0
@@ -127,18 +128,23 @@ def test_objective_and_errors_are_consistent(own_model):
     rt = Retargeter(own_model, scale=1.1)
     kp = _human_from_robot(rt, _smooth_q(60, seed=10), 1.3, seed=11)
     res = rt.retarget(kp)
-    targets = rt.target_vectors(kp, res.scale)
+    targets, angles = rt.target_vectors(kp, res.scale), rt.target_angles(kp)
     n = np.linalg.norm(targets - rt.robot_vectors(res.q), axis=-1)
     f = np.sum(rt.weights * huber(n, rt.huber_delta)) + rt.smooth_weight * np.sum(np.diff(res.q, axis=0) ** 2)
+    pairs, qh = _split_pairs(angles)
+    assert len(pairs) == 4 and np.isnan(angles[:, :3]).all()  # index .. pinky; none for the thumb
+    f_split = sum(np.sum(((res.q[:, a] - res.q[:, b]) - (qh[:, a] - qh[:, b])) ** 2) for a, b in pairs)
+    f += rt.angle_weight * f_split
     assert res.objective == pytest.approx(f, rel=1e-9)
-    assert rt.objective(res.q, targets) == pytest.approx(f, rel=1e-9)
+    assert rt.objective(res.q, targets, angles) == pytest.approx(f, rel=1e-9)
+    assert rt.objective(res.q, targets) == pytest.approx(f - rt.angle_weight * f_split, rel=1e-9)
     np.testing.assert_allclose(res.per_frame_err_mm, 1000 * n.mean(axis=1))
     assert res.err_max_mm == pytest.approx(1000 * n.max())
     assert res.err_mean_mm == pytest.approx(1000 * n.mean())
 
 
 def test_very_short_recordings(own_model):
-    rt = Retargeter(own_model, scale=1.0, smooth_weight=0.0)
+    rt = Retargeter(own_model, scale=1.0, smooth_weight=0.0, angle_weight=0.0)
     kp = _human_from_robot(rt, _smooth_q(3, seed=12), 1.0, seed=13)
     for T in (1, 2, 3):
         res = rt.retarget(kp[:T])
@@ -178,7 +184,9 @@ def test_model_without_the_names_is_refused():
 
 
 # ---------------------------------------------------------------------------------------------- slow reference solve
-def reference_solve(rt: Retargeter, targets: np.ndarray, q0: np.ndarray) -> tuple[np.ndarray, float]:
+def reference_solve(
+    rt: Retargeter, targets: np.ndarray, q0: np.ndarray, angles: np.ndarray | None = None
+) -> tuple[np.ndarray, float]:
     """The same total objective minimised by scipy ``least_squares`` (trust-region reflective with bounds) to tight
     tolerance: one residual per keyvector norm with a per-residual Huber loss (a callable loss), one per
     smoothness component; the Jacobian is sparse, from the numpy kinematics (checked against MuJoCo and finite
@@ -199,6 +207,11 @@ def reference_solve(rt: Retargeter, targets: np.ndarray, q0: np.ndarray) -> tupl
     T, nj, nk = targets.shape[0], J.NUM_JOINTS, NUM_KEYVECTORS
     w, delta, ws = rt.weights, rt.huber_delta, rt.smooth_weight
     n_kv, n_sm = T * nk, (T - 1) * nj
+    pairs, qh = _split_pairs(angles)
+    # the split term rides on the smoothness rows' quadratic loss: residual c d with ws c^2 = w_a
+    assert ws > 0 or not pairs
+    c_split = np.sqrt(rt.angle_weight / ws) if pairs else 0.0
+    n_sp = T * len(pairs)
 
     def robot(q, jac=False):
         out = rt.kin.fingertips(q, jacobian=jac)
@@ -209,13 +222,21 @@ def reference_solve(rt: Retargeter, targets: np.ndarray, q0: np.ndarray) -> tupl
     def residuals(x):
         q = x.reshape(T, nj)
         v, _ = robot(q)
-        return np.concatenate([np.linalg.norm(targets - v, axis=-1).reshape(-1), np.diff(q, axis=0).reshape(-1)])
+        split = [c_split * ((q[:, a] - q[:, b]) - (qh[:, a] - qh[:, b])) for a, b in pairs]
+        return np.concatenate([np.linalg.norm(targets - v, axis=-1).reshape(-1), np.diff(q, axis=0).reshape(-1),
+                               *split])  # fmt: skip
 
     rows_kv = np.repeat(np.arange(n_kv), nj)
     cols_kv = (np.arange(T)[:, None, None] * nj + np.arange(nj)[None, None, :]).repeat(nk, axis=1).reshape(-1)
     rows_sm = n_kv + np.repeat(np.arange(n_sm), 2)
     cols_sm = np.stack([np.arange(n_sm), np.arange(n_sm) + nj], axis=1).reshape(-1)
     vals_sm = np.tile([-1.0, 1.0], n_sm)
+    rows_sp = n_kv + n_sm + np.repeat(np.arange(n_sp), 2)
+    cols_sp = np.concatenate([np.stack([np.arange(T) * nj + a, np.arange(T) * nj + b], 1).reshape(-1) for a, b in pairs]
+                             or [np.zeros(0, dtype=int)])  # fmt: skip
+    vals_sp = np.tile([c_split, -c_split], n_sp)
+    rows_sm, cols_sm, vals_sm = (np.concatenate([rows_sm, rows_sp]), np.concatenate([cols_sm, cols_sp]),
+                                 np.concatenate([vals_sm, vals_sp]))  # fmt: skip
 
     def jacobian(x):
         q = x.reshape(T, nj)
@@ -224,7 +245,7 @@ def reference_solve(rt: Retargeter, targets: np.ndarray, q0: np.ndarray) -> tupl
         n = np.maximum(np.linalg.norm(r, axis=-1, keepdims=True), 1e-12)
         vals = -np.einsum("tkd,tkdj->tkj", r / n, jv).reshape(-1)
         return csr_matrix((np.concatenate([vals, vals_sm]), (np.concatenate([rows_kv, rows_sm]),
-                          np.concatenate([cols_kv, cols_sm]))), shape=(n_kv + n_sm, T * nj))  # fmt: skip
+                          np.concatenate([cols_kv, cols_sm]))), shape=(n_kv + n_sm + n_sp, T * nj))  # fmt: skip
 
     wk = np.tile(w, T)
 
@@ -249,7 +270,17 @@ def reference_solve(rt: Retargeter, targets: np.ndarray, q0: np.ndarray) -> tupl
     return sol.x.reshape(T, nj), float(sol.cost)
 
 
-def reference_lbfgsb(rt: Retargeter, targets: np.ndarray, q0: np.ndarray) -> tuple[np.ndarray, float]:
+def _split_pairs(angles: np.ndarray | None) -> tuple[list[tuple[int, int]], np.ndarray]:
+    """(pp, mp) actuator pairs of the split term and the human values (T, 11), written out from the docs."""
+    if angles is None:
+        return [], np.zeros((0, J.NUM_JOINTS))
+    pairs = [(J.JOINT_NAMES.index(f"root2{f}_pp"), J.JOINT_NAMES.index(f"{f}_pp2mp")) for f in J.FINGERS[1:]]
+    return [(a, b) for a, b in pairs if np.isfinite(angles[:, [a, b]]).all()], np.nan_to_num(angles)
+
+
+def reference_lbfgsb(
+    rt: Retargeter, targets: np.ndarray, q0: np.ndarray, angles: np.ndarray | None = None
+) -> tuple[np.ndarray, float]:
     """The same total objective minimised by scipy's L-BFGS-B (bounds) to machine-precision tolerance, with the
     exact gradient of the objective (chain rule through the numpy kinematics). Converges in a few seconds on a
     couple of hundred frames, unlike ``least_squares`` with an iterative trust-region solver.
@@ -263,6 +294,7 @@ def reference_lbfgsb(rt: Retargeter, targets: np.ndarray, q0: np.ndarray) -> tup
 
     T, nj = targets.shape[0], J.NUM_JOINTS
     w, delta, ws = rt.weights, rt.huber_delta, rt.smooth_weight
+    pairs, qh = _split_pairs(angles)
 
     def fun(x):
         q = x.reshape(T, nj)
@@ -277,6 +309,11 @@ def reference_lbfgsb(rt: Retargeter, targets: np.ndarray, q0: np.ndarray) -> tup
         g = -np.einsum("tk,tkd,tkdj->tj", drho, r, jv)
         g[:-1] -= 2 * ws * dq
         g[1:] += 2 * ws * dq
+        for a, b in pairs:  # the split term: w_a ((q_a - q_b) - (qh_a - qh_b))^2
+            d = (q[:, a] - q[:, b]) - (qh[:, a] - qh[:, b])
+            f += rt.angle_weight * np.sum(d**2)
+            g[:, a] += 2 * rt.angle_weight * d
+            g[:, b] -= 2 * rt.angle_weight * d
         return f, g.reshape(-1)
 
     bounds = list(zip(np.tile(rt.low, T), np.tile(rt.high, T)))
@@ -297,10 +334,10 @@ def _leap(glove_dir, name: str, fps: float = 50.0) -> np.ndarray:
 def _check_against_reference(rt: Retargeter, kp: np.ndarray, solvers=(reference_lbfgsb,)) -> tuple[float, float]:
     """Our objective and the best reference objective (each solver from a neutral pose and from our answer)."""
     res = rt.retarget(kp)
-    targets = rt.target_vectors(kp, res.scale)
-    assert rt.objective(res.q, targets) == pytest.approx(res.objective, rel=1e-9)
+    targets, angles = rt.target_vectors(kp, res.scale), rt.target_angles(kp)
+    assert rt.objective(res.q, targets, angles) == pytest.approx(res.objective, rel=1e-9)
     neutral = np.tile(0.5 * (rt.low + rt.high), (kp.shape[0], 1))
-    best = min(solve(rt, targets, q0)[1] for solve in solvers for q0 in (neutral, res.q))
+    best = min(solve(rt, targets, q0, angles)[1] for solve in solvers for q0 in (neutral, res.q))
     return res.objective, best
 
 
@@ -322,15 +359,18 @@ def test_real_recordings_match_the_reference_solve(glove_dir, name, which, reque
 
 
 def test_clenching_sweeps_the_flexion_joints(glove_dir, own_model):
-    """A fist clenching: at least 6 of the 8 flexion joints of index..pinky sweep half of their ctrl range."""
+    """A fist clenching: each of index .. pinky curls as far as the human's (summed flexion, the robot's from its
+    joints' total bend) and follows it (Pearson r > 0.9)."""
+    from vqace.data.retarget import flexion_correlations, human_flexion, robot_flexion
+
     rt = Retargeter(own_model)
-    res = rt.retarget(_leap(glove_dir, "clenching"))
-    flex = [J.JOINT_NAMES.index(n) for n in (
-        *(f"root2{f}_pp" for f in ("index", "middle", "ring", "pinky")),
-        *(f"{f}_pp2mp" for f in ("index", "middle", "ring", "pinky")),
-    )]  # fmt: skip
-    sweep = (res.q[:, flex].max(axis=0) - res.q[:, flex].min(axis=0)) / (rt.high - rt.low)[flex]
-    assert np.sum(sweep >= 0.5) >= 6, dict(zip((J.JOINT_NAMES[i] for i in flex), sweep.round(3)))
+    kp = _leap(glove_dir, "clenching")
+    res = rt.retarget(kp)
+    human, robot = human_flexion(kp), robot_flexion(res.q)
+    corr = flexion_correlations(human, robot)
+    ratio = np.ptp(robot, axis=0) / np.ptp(human, axis=0)
+    for f, finger in enumerate(J.FINGERS[1:], start=1):
+        assert corr[finger] > 0.9 and ratio[f] > 0.9, (finger, corr, ratio.round(2))
     # and the error the converter reports is what the result says
     assert 0 < res.err_mean_mm <= res.err_max_mm
 

@@ -1,12 +1,18 @@
 """Keyvector retargeting of human hand keypoints to the 11 actuators of a Faive-style hand, over a whole recording.
 
-The objective (one Huber term per keyvector norm, plus a smoothness term that couples neighbouring frames)::
+The objective (one Huber term per keyvector norm, a smoothness term that couples neighbouring frames, and a split
+term per finger)::
 
     f(q) = sum_t sum_i w_i * huber(|| s * v_human_i(t) - v_robot_i(q_t) ||) + w_s * sum_t || q_t - q_(t-1) ||^2
+           + w_a * sum_t sum_f ((q_pp - q_mp)_f,t - (qh_pp - qh_mp)_f,t)^2
 
 with ``q`` (T, 11) in actuator space inside the ctrl ranges, ``s`` the human -> robot scale factor and 13 keyvectors:
 palm -> each of the 5 fingertips, thumb tip -> each other fingertip, and index -> middle, middle -> ring,
-ring -> pinky, index -> pinky (the palm point is the mean of the thumb base and the pinky base, DESIGN.md).
+ring -> pinky, index -> pinky (the palm point is the mean of the thumb base and the pinky base, DESIGN.md). The split
+term (index .. pinky; ``qh`` = the human's MCP and PIP flexion halved, :meth:`Retargeter.target_angles`) decides
+which of a finger's two joints bends: fingertip keyvectors alone leave that to the mismatch of finger lengths and
+directions between the human and the robot, which put a human MCP bend into the robot's PIP. It constrains only the
+difference of the two joints, so how far a finger curls is still set by the keyvectors.
 
 Frames. Keypoints arrive in the mocap's world frame and the wrist moves, so each frame's human keyvectors are
 expressed in a hand frame built from that frame's keypoints: forward = wrist (0) -> middle MCP (9), lateral =
@@ -72,6 +78,11 @@ NUM_KEYVECTORS = len(KEYVECTORS)
 DEFAULT_WEIGHTS: dict[str, float] = {name: (2.0 if name.startswith("thumb->") else 1.0) for name in KEYVECTOR_NAMES}
 DEFAULT_HUBER_DELTA = 0.02  # metres; dex-retargeting's beta
 DEFAULT_SMOOTH_WEIGHT = 1e-3  # per rad^2 of frame-to-frame change; see docs/data.md (Retargeting)
+#: Weight (per rad^2) of the split term: each finger's (MCP - PIP) actuator difference is pulled towards the
+#: human's. The fingertip keyvectors alone fix where a tip goes, not which joint bends: with the robot's fingers
+#: longer than the scaled human's and no sideways joint, a bend at the human MCP came out at the robot's PIP
+#: (docs/data.md, Retargeting).
+DEFAULT_ANGLE_WEIGHT = 1e-2
 
 # MANO indices
 _WRIST, _THUMB_CMC, _PINKY_MCP = 0, 1, 17
@@ -200,6 +211,8 @@ class Retargeter:
             mapping of some KEYVECTOR_NAMES to weights (the rest keep their default).
         max_iter: cap on Gauss-Newton iterations.
         tol: stop when an iteration lowers the objective by less than ``tol`` times its value.
+        angle_weight: w_a, the weight of the split term sum_t sum_f ((q_pp - q_mp) - (qh_pp - qh_mp))^2 over index
+            .. pinky, qh from :meth:`target_angles`; 0 turns it off.
     """
 
     def __init__(
@@ -212,6 +225,7 @@ class Retargeter:
         weights: Sequence[float] | Mapping[str, float] | None = None,
         max_iter: int = 30,
         tol: float = 1e-4,
+        angle_weight: float = DEFAULT_ANGLE_WEIGHT,
     ) -> None:
         if model is None:
             model = load_hand_model()
@@ -221,11 +235,16 @@ class Retargeter:
             raise InputError(f"huber_delta: must be positive, got {huber_delta}")
         if not smooth_weight >= 0:
             raise InputError(f"smooth_weight: must be >= 0, got {smooth_weight}")
+        if not angle_weight >= 0:
+            raise InputError(f"angle_weight: must be >= 0, got {angle_weight}")
         self.model = model
         self.kin = HandKinematics(model)
         self.scale = scale
         self.huber_delta = float(huber_delta)
         self.smooth_weight = float(smooth_weight)
+        self.angle_weight = float(angle_weight)
+        #: during :meth:`solve`: the split term's (11, 11) matrix M and (11, T) human values, or None
+        self._prior: tuple[np.ndarray, np.ndarray] | None = None
         self.weights = self._parse_weights(weights)
         self.max_iter = int(max_iter)
         #: also start from an unopposed thumb and combine the two solutions per frame (see solve); its iterations
@@ -331,12 +350,84 @@ class Retargeter:
         tips = self.kin.fingertips(np.asarray(q, dtype=np.float64))
         return np.einsum("kp,tpd->tkd", _TIP_SIGN, tips) + _SIGN[:, 0, None] * self.robot_palm
 
-    def objective(self, q: np.ndarray, targets: np.ndarray) -> float:
-        """Total objective f(q) for targets (T, 13, 3) from :meth:`target_vectors` and q (T, 11)."""
+    def target_angles(self, keypoints: np.ndarray) -> np.ndarray:
+        """The human's flexion as actuator values (T, 11), for the split term; NaN where there is none.
+
+        For index .. pinky: ``root2X_pp`` = the MCP flexion / 2 and ``X_pp2mp`` = the PIP flexion / 2 (rolling
+        joints bend twice their command), clipped to the ctrl ranges. Flexion is measured in the hand frame
+        (:func:`_hand_frame`) with both segments projected onto the plane normal to the lateral axis, so sideways
+        spread does not count, signed towards the palm. The thumb gets none (NaN): its joints do not map one to one.
+
+        Args:
+            keypoints: (T, 21, 3) MANO order.
+        """
+        kp = self._check_keypoints(keypoints)
+        frame = _hand_frame(kp[:, _WRIST], kp[:, _MCP["index"]], kp[:, _MCP["middle"]], kp[:, _MCP["pinky"]])
+        out = np.full((kp.shape[0], J.NUM_JOINTS), np.nan)
+        for finger, mcp in _MCP.items():
+            seg = np.diff(kp[:, [_WRIST, mcp, mcp + 1, mcp + 2]], axis=1)  # (T, 3, 3): metacarpal, proximal, middle
+            local = np.einsum("tji,tsj->tsi", frame, seg)  # hand frame: lateral, forward, normal
+            a, b = local[:, :-1], local[:, 1:]  # (T, 2, 3) into and out of MCP and PIP
+            flex = np.arctan2(a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1], a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2])
+            cols = [J.JOINT_NAMES.index(f"root2{finger}_pp"), J.JOINT_NAMES.index(f"{finger}_pp2mp")]
+            out[:, cols] = np.clip(self._flex_sign * flex / J.TOTAL_ANGLE_FACTOR[cols], self.low[cols], self.high[cols])
+        return out
+
+    @property
+    def _flex_sign(self) -> float:
+        """+1 if the robot's fingers flex towards +normal of its hand frame, else -1 (read from the model)."""
+        if not hasattr(self, "_flex_sign_value"):
+            q = np.zeros((2, J.NUM_JOINTS))
+            q[1, J.JOINT_NAMES.index("root2middle_pp")] = 0.3
+            tips = self.kin.fingertips(q)[:, J.FINGERS.index("middle")]
+            self._flex_sign_value = 1.0 if float((tips[1] - tips[0]) @ self.robot_frame[:, 2]) > 0 else -1.0
+        return self._flex_sign_value
+
+    def _set_prior(self, angles: np.ndarray | None, T: int) -> None:
+        if angles is None or self.angle_weight == 0:
+            self._prior = None
+            return
+        angles = np.asarray(angles, dtype=np.float64)
+        if angles.shape != (T, J.NUM_JOINTS):
+            raise InputError(f"angles: expected shape ({T}, {J.NUM_JOINTS}), got {angles.shape}")
+        have = np.isfinite(angles)
+        self._prior = (self._prior_matrix(np.all(have, axis=0)), np.ascontiguousarray(np.where(have, angles, 0.0).T))
+
+    def _prior_matrix(self, have: np.ndarray) -> np.ndarray:
+        """(11, 11) M of the joint-angle term (x - x_human)^T M (x - x_human) per frame, for the actuators ``have``."""
+        rows = []
+        for finger in _MCP:
+            a, b = J.JOINT_NAMES.index(f"root2{finger}_pp"), J.JOINT_NAMES.index(f"{finger}_pp2mp")
+            if not (have[a] and have[b]):
+                continue
+            r = np.zeros(J.NUM_JOINTS)
+            r[a], r[b] = 1.0, -1.0  # the split of the bend between the two joints, not the total
+            rows.append(r)
+        if not rows:
+            return np.zeros((J.NUM_JOINTS, J.NUM_JOINTS))
+        p = np.array(rows)
+        return self.angle_weight * p.T @ p
+
+    def _prior_cost(self, x: np.ndarray) -> np.ndarray:
+        """Joint-angle term of each frame (T,) for x (11, T); zeros without a prior."""
+        if self._prior is None:
+            return np.zeros(x.shape[1])
+        m, xhat = self._prior
+        d = x - xhat
+        return np.einsum("it,ij,jt->t", d, m, d)
+
+    def objective(self, q: np.ndarray, targets: np.ndarray, angles: np.ndarray | None = None) -> float:
+        """Total objective f(q) for targets (T, 13, 3) from :meth:`target_vectors`, q (T, 11) and the joint-angle
+        targets (T, 11) from :meth:`target_angles` (None: no joint-angle term)."""
         q = np.asarray(q, dtype=np.float64)
         n = np.linalg.norm(targets - self.robot_vectors(q), axis=-1)
         smooth = self.smooth_weight * np.sum(np.diff(q, axis=0) ** 2)
-        return float(np.sum(self.weights * huber(n, self.huber_delta)) + smooth)
+        prior = 0.0
+        if angles is not None and self.angle_weight > 0:
+            have = np.isfinite(angles)
+            d = q - np.where(have, angles, 0.0)
+            prior = float(np.einsum("ti,ij,tj->", d, self._prior_matrix(np.all(have, axis=0)), d))
+        return float(np.sum(self.weights * huber(n, self.huber_delta)) + smooth + prior)
 
     # ------------------------------------------------------------------ solver internals (component-first arrays)
     def _residuals_cf(self, x: np.ndarray, y: np.ndarray, jacobian: bool):
@@ -354,6 +445,8 @@ class Retargeter:
 
     def _fval(self, x: np.ndarray, n: np.ndarray) -> float:
         f = float(np.dot(self.weights, huber(n, self.huber_delta).sum(axis=1)))
+        if self._prior is not None:
+            f += float(self._prior_cost(x).sum())
         if x.shape[1] > 1:
             f += self.smooth_weight * float(np.sum(np.diff(x, axis=1) ** 2))
         return f
@@ -447,16 +540,26 @@ class Retargeter:
             q0[:, cols] = cands[best, np.arange(T)]
         return q0
 
-    def solve(self, targets: np.ndarray, q0: np.ndarray | None = None) -> tuple[np.ndarray, float, int]:
+    def solve(
+        self, targets: np.ndarray, q0: np.ndarray | None = None, angles: np.ndarray | None = None
+    ) -> tuple[np.ndarray, float, int]:
         """Minimise the objective for targets (T, 13, 3).
 
         Args:
             targets: (T, 13, 3) from :meth:`target_vectors`.
             q0: (T, 11) start, default :meth:`initial_guess`.
+            angles: (T, 11) joint-angle targets from :meth:`target_angles`, or None (no joint-angle term).
 
         Returns:
             q (T, 11), the objective value, the number of iterations.
         """
+        self._set_prior(angles, targets.shape[0])
+        try:
+            return self._solve(targets, q0)
+        finally:
+            self._prior = None
+
+    def _solve(self, targets: np.ndarray, q0: np.ndarray | None) -> tuple[np.ndarray, float, int]:
         y = np.ascontiguousarray(targets.transpose(1, 2, 0))  # (13, 3, T)
         start = self.initial_guess(targets) if q0 is None else np.asarray(q0, dtype=np.float64)
         x = np.clip(start, self.low, self.high)
@@ -501,7 +604,8 @@ class Retargeter:
     def _combine(self, xs: list[np.ndarray], y: np.ndarray) -> np.ndarray:
         """Per frame, one of the candidate trajectories xs (each (11, T)) along the cheapest path."""
         cands = np.stack(xs)  # (K, 11, T)
-        unary = np.stack([self._frame_cost(self._residuals_cf(c, y, False)[1]) for c in cands], axis=1)  # (T, K)
+        unary = np.stack([self._frame_cost(self._residuals_cf(c, y, False)[1]) + self._prior_cost(c) for c in cands],
+                         axis=1)  # (T, K)
         diff = cands[:, None, :, 1:] - cands[None, :, :, :-1]  # (K_next, K_prev, 11, T-1)
         pair = self.smooth_weight * np.einsum("lkjt,lkjt->tkl", diff, diff)
         best = _min_marginal_path(unary, pair)
@@ -574,6 +678,7 @@ class Retargeter:
         sl = [slice(c[0], c[-1] + 1) if list(c) == list(range(c[0], c[-1] + 1)) else np.array(c) for c in cols]
         pairs = [(a, b) for a in range(5) for b in range(a, 5) if a == b or np.any(_TIP_SIGN[:, a] * _TIP_SIGN[:, b])]
         delta = self.huber_delta
+        prior_m, prior_x = self._prior if self._prior is not None else (None, None)
         r, n, jacs = self._residuals_cf(x, y, True)
         f = self._fval(x, n)
         it = 0
@@ -589,6 +694,8 @@ class Retargeter:
                 dx = np.diff(x, axis=1)
                 g[:, :-1] -= ws2 * dx
                 g[:, 1:] += ws2 * dx
+            if prior_m is not None:
+                g += 2.0 * prior_m @ (x - prior_x)
             # per-frame Gauss-Newton blocks (11, 11, T), Huber by IRLS weights
             cw = np.einsum("kp,kq,kt->pqt", _TIP_SIGN, _TIP_SIGN, wu)  # (5, 5, T)
             H = np.zeros((nj, nj, T))
@@ -601,6 +708,8 @@ class Retargeter:
             # take a diagonally scaled gradient step (the projection then puts them on the bound); the rest take
             # the Newton step of their block. A finite eps matters: with eps ~ 0, a variable a hair from its bound
             # is treated as free, the projection cuts its step, and the iteration crawls.
+            if prior_m is not None:
+                H += 2.0 * prior_m[:, :, None]
             diag = np.einsum("iit->it", H) + ws2 * deg
             eps = np.minimum(self.active_eps, np.abs(x - np.clip(x - g / (diag + 1e-12), lo, hi)))
             active = ((x <= lo + eps) & (g > 0)) | ((x >= hi - eps) & (g < 0))
@@ -651,7 +760,8 @@ class Retargeter:
         kp = self._check_keypoints(keypoints)
         s = self.calibrate_scale(kp) if self.scale is None else float(self.scale)
         targets = self.target_vectors(kp, s)
-        q, f, iters = self.solve(targets)
+        angles = self.target_angles(kp) if self.angle_weight > 0 else None
+        q, f, iters = self.solve(targets, angles=angles)
         n = np.linalg.norm(targets - self.robot_vectors(q), axis=-1) * 1000.0  # (T, 13) mm
         per_frame = n.mean(axis=1)
         log.info("retargeted %d frames: scale %.4f, %d iterations, error mean %.2f mm max %.2f mm",
@@ -665,6 +775,81 @@ class Retargeter:
             per_frame_err_mm=per_frame,
             iterations=iters,
         )
+
+
+# ------------------------------------------------------------------------------------------ fidelity measures
+#: MANO chains per finger (FINGERS order), wrist first: the bend angles at the joints in between are summed.
+FLEXION_CHAINS: tuple[tuple[int, ...], ...] = ((0, 1, 2, 3, 4), (0, 5, 6, 7, 8), (0, 9, 10, 11, 12),
+                                               (0, 13, 14, 15, 16), (0, 17, 18, 19, 20))  # fmt: skip
+#: A finger whose human flexion varies by less than this (rad, peak to peak) gets no correlation (None).
+MIN_FLEXION_RANGE = float(np.deg2rad(1.0))
+#: A joint counts as sitting at a limit when within this (rad) of it.
+LIMIT_TOL = 0.01
+
+
+def human_flexion(keypoints: np.ndarray) -> np.ndarray:
+    """Summed flexion of each human finger: the sum of the bend angles at its joints.
+
+    The bend at a joint is the angle between the segment arriving at it and the one leaving it (0 = straight):
+    CMC/MCP, PIP and DIP for a finger (wrist -> MCP is the first segment), CMC, MCP and IP for the thumb.
+
+    Args:
+        keypoints: (T, 21, 3) MANO order.
+
+    Returns:
+        (T, 5) radians, FINGERS order.
+    """
+    kp = np.asarray(keypoints, dtype=np.float64)
+    out = np.zeros((kp.shape[0], len(FLEXION_CHAINS)))
+    for f, chain in enumerate(FLEXION_CHAINS):
+        seg = _unit(np.diff(kp[:, list(chain)], axis=1))  # (T, 4, 3)
+        cos = np.clip(np.sum(seg[:, 1:] * seg[:, :-1], axis=-1), -1.0, 1.0)  # (T, 3)
+        out[:, f] = np.nansum(np.arccos(cos), axis=1)
+    return out
+
+
+def robot_flexion(q: np.ndarray) -> np.ndarray:
+    """Summed flexion of each robot finger: the sum of its actuated joints' total bend (a rolling joint bends the
+    finger by twice its command, :data:`vqace.hand.joints.TOTAL_ANGLE_FACTOR`).
+
+    Args:
+        q: (T, 11) actuator space.
+
+    Returns:
+        (T, 5) radians, FINGERS order.
+    """
+    total = J.to_total_angle(np.asarray(q, dtype=np.float64))
+    return np.stack([total[:, [j.finger == f for j in J.JOINTS]].sum(axis=1) for f in J.FINGERS], axis=1)
+
+
+def flexion_correlations(human: np.ndarray, robot: np.ndarray) -> dict[str, float | None]:
+    """Retargeting fidelity per finger: Pearson r between the human's and the robot's summed flexion.
+
+    Args:
+        human: (T, 5) from :func:`human_flexion`.
+        robot: (T, 5) from :func:`robot_flexion`, same frames.
+
+    Returns:
+        ``{finger: r}`` in FINGERS order; None for a finger whose human flexion varies by less than
+        :data:`MIN_FLEXION_RANGE` (1 degree) peak to peak; 0.0 where the robot's finger does not move at all.
+    """
+    human, robot = np.asarray(human, dtype=np.float64), np.asarray(robot, dtype=np.float64)
+    out: dict[str, float | None] = {}
+    for f, name in enumerate(J.FINGERS):
+        h, r = human[:, f], robot[:, f]
+        if h.size < 2 or np.ptp(h) < MIN_FLEXION_RANGE:
+            out[name] = None
+        elif np.ptp(r) == 0.0:
+            out[name] = 0.0
+        else:
+            out[name] = float(np.corrcoef(h, r)[0, 1])
+    return out
+
+
+def joints_at_limit(q: np.ndarray, low: np.ndarray, high: np.ndarray, tol: float = LIMIT_TOL) -> np.ndarray:
+    """(11,) fraction of frames each joint of q (T, 11) sits within ``tol`` of its lower or upper limit."""
+    q = np.asarray(q, dtype=np.float64)
+    return np.mean((q <= np.asarray(low) + tol) | (q >= np.asarray(high) - tol), axis=0)
 
 
 # ---------------------------------------------------------------------------------------------- benchmark

@@ -6,7 +6,8 @@
 * ``train_speedup_vs_pure_torch_dropout``: step time with the fused CPU dropout kernels switched off (the
   pure-torch dropout of ``layer_forward``) over the step with them, interleaved in the same run.
 * ``train_speedup_vs_torch_layers``: step time of the same model run through ``nn.TransformerEncoderLayer.forward``
-  (``F.dropout``, ``nn.MultiheadAttention``) over ours, interleaved in the same run.
+  (``F.dropout``, ``nn.MultiheadAttention``; with the ``every_layer`` position scheme the same modules called with
+  the positions on queries and keys) over ours, interleaved in the same run.
 * ``decode_ratio_b{1,40,200}``: ``decode`` latency / that of a bare ``nn.TransformerEncoder`` of the same size and
   token count (inference mode both), same run.
 * ``dedup_saved_frac``: share of decode time ``decode_unique`` saves on 40 MPC-like candidates (nominal tokens plus
@@ -77,9 +78,16 @@ class TorchLayersTokenizer(VQACETokenizer):
     """Reference: the same model run through ``nn.TransformerEncoderLayer.forward`` (F.dropout, MHA) in training."""
 
     @staticmethod
-    def _run(stack, x, mask, rows):
+    def _run(stack, x, mask, rows, pos=None):
         for layer in stack.layers:
-            x = layer(x, src_mask=mask)
+            if pos is None:
+                x = layer(x, src_mask=mask)
+            else:  # the authors' (DETR) layer: positions on queries and keys, through the same modules
+                qk = x + pos
+                att = layer.self_attn(qk, qk, x, attn_mask=mask, need_weights=False)[0]
+                x = layer.norm1(x + layer.dropout1(att))
+                ff = layer.linear2(layer.dropout(layer.activation(layer.linear1(x))))
+                x = layer.norm2(x + layer.dropout2(ff))
         return x[:, rows[0]: rows[1]]
 
 

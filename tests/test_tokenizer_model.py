@@ -57,7 +57,7 @@ def test_config_paper_defaults_and_roundtrip():
     ("chunk_size", 0), ("n_heads", 3), ("dropout", 1.5), ("ema_decay", 1.0), ("quantizer", "kmeans"),
     ("joint_names", ["a", "b"]), ("ctrlrange", [[1.0, 0.0]] * 11), ("fsq_levels", [3, 3]), ("conditional", "yes"),
     ("format_version", 99), ("codebook_size", 1), ("attention_dropout", 1.0), ("codebook_per_token", "yes"),
-    ("short_chunk_steps", 0), ("short_chunk_steps", 51),
+    ("short_chunk_steps", 0), ("short_chunk_steps", 51), ("position_scheme", "rope"), ("residual_scale", 0.0),
 ])
 def test_config_validation_names_the_field(field, value):
     kw = {field: value}
@@ -70,6 +70,34 @@ def test_config_validation_names_the_field(field, value):
 def test_codebook_per_token_needs_ema_vq():
     with pytest.raises(InputError, match=r"VQACEConfig\.codebook_per_token: applies to quantizer 'ema_vq' only"):
         VQACEConfig(quantizer="fsq", codebook_per_token=True)
+
+
+def test_residual_decoding_needs_q_t():
+    with pytest.raises(InputError, match=r"VQACEConfig\.decode_residual: needs conditional=True"):
+        VQACEConfig(decode_residual=True, conditional=False)
+
+
+def test_config_without_position_scheme_is_an_old_checkpoint(tmp_path):
+    """A config.json written before position_scheme existed loads as the input scheme its weights were trained
+    with, and decodes as before; a training dict (no format_version) takes the default."""
+    import json
+
+    old = {k: v for k, v in VQACEConfig.small(position_scheme="input").to_dict().items()
+           if k not in ("position_scheme", "short_chunk_steps")}
+    assert VQACEConfig.from_dict(old).position_scheme == "input"
+    assert VQACEConfig.from_dict({"n_layers": 1}).position_scheme == VQACEConfig().position_scheme
+    m = tiny(position_scheme="input").eval()
+    m.save_pretrained(tmp_path / "old")
+    cfg_path = tmp_path / "old" / "config.json"
+    cfg = json.loads(cfg_path.read_text())
+    for k in ("position_scheme", "short_chunk_steps"):
+        cfg.pop(k)
+    cfg_path.write_text(json.dumps(cfg))
+    loaded = VQACETokenizer.from_pretrained(tmp_path / "old")
+    assert loaded.config.position_scheme == "input" and loaded.config.short_chunk_steps == 10
+    q, a = synthetic(3, m.config)
+    idx = m.encode(q, a)
+    assert torch.equal(loaded.encode(q, a), idx) and torch.allclose(loaded.decode(q, idx), m.decode(q, idx))
 
 
 def test_config_unknown_field():
@@ -120,8 +148,12 @@ def test_bad_arguments_name_themselves():
 
 
 # ---------------------------------------------------------------- causality
-def test_decoder_causal_later_queries_never_change_earlier_outputs():
-    m = tiny().eval()
+SCHEMES = ["input", "every_layer"]
+
+
+@pytest.mark.parametrize("scheme", SCHEMES)
+def test_decoder_causal_later_queries_never_change_earlier_outputs(scheme):
+    m = tiny(position_scheme=scheme).eval()
     q, a = synthetic(3, m.config)
     idx = m.encode(q, a)
     base = m.decode(q, idx)
@@ -133,8 +165,9 @@ def test_decoder_causal_later_queries_never_change_earlier_outputs():
     assert (after[:, j:] - base[:, j:]).abs().max() > 1e-3
 
 
-def test_noncausal_decoder_is_not_causal():
-    m = tiny(decoder_causal=False).eval()
+@pytest.mark.parametrize("scheme", SCHEMES)
+def test_noncausal_decoder_is_not_causal(scheme):
+    m = tiny(decoder_causal=False, position_scheme=scheme).eval()
     q, a = synthetic(3, m.config)
     idx = m.encode(q, a)
     base = m.decode(q, idx)
@@ -143,9 +176,10 @@ def test_noncausal_decoder_is_not_causal():
     assert (m.decode(q, idx)[:, :30] - base[:, :30]).abs().max() > 1e-4
 
 
-def test_causal_encoder_latent_times():
+@pytest.mark.parametrize("scheme", SCHEMES)
+def test_causal_encoder_latent_times(scheme):
     """Encoder causal: latent k (time k*n/m) ignores later actions, and decoder step t ignores latents after t."""
-    m = tiny(encoder_causal=True).eval()
+    m = tiny(encoder_causal=True, position_scheme=scheme).eval()
     q, a = synthetic(3, m.config)
     z0 = m._encode_latents(m.normalize(q), m.normalize(a))
     a2 = a.clone()
@@ -169,9 +203,10 @@ def test_time_mask_rule():
 
 
 # ---------------------------------------------------------------- decode variants
+@pytest.mark.parametrize("scheme", SCHEMES)
 @pytest.mark.parametrize("decoder_causal", [True, False])
-def test_window_decode_equals_slice(decoder_causal):
-    m = tiny(decoder_causal=decoder_causal).eval()
+def test_window_decode_equals_slice(decoder_causal, scheme):
+    m = tiny(decoder_causal=decoder_causal, position_scheme=scheme).eval()
     q, a = synthetic(4, m.config)
     idx = m.encode(q, a)
     full = m.decode(q, idx)
@@ -220,6 +255,22 @@ def test_reconstruct_restores_mode_and_leaves_codebook():
     m.reconstruct(q, a)
     m.encode(q, a)
     assert m.training and torch.equal(m.quantizer.embed, before)
+
+
+@pytest.mark.parametrize("scheme", SCHEMES)
+def test_untrained_residual_decoder_holds_q_t_and_learns_motion(scheme):
+    """decode_residual: the output layer starts at zero, so any tokens decode to "hold q_t"; one training step
+    moves it off hold, and windows still equal slices of the full decode."""
+    m = tiny(decode_residual=True, position_scheme=scheme).eval()
+    q, a = synthetic(4, m.config)
+    idx = torch.randint(0, 4, (4, 5), generator=torch.Generator().manual_seed(0))
+    assert torch.allclose(m.decode(q, idx), q[:, None].expand(4, 50, A), atol=1e-6)
+    _train(m, 1)
+    m.eval()
+    full = m.decode(q, idx)
+    assert (full - q[:, None]).abs().max() > 1e-4
+    assert torch.allclose(m.decode(q, idx, 12, 25), full[:, 12:37], atol=1e-5)
+    assert torch.allclose(m.reconstruct(q, a), m.decode(q, m.encode(q, a)), atol=1e-5)
 
 
 def test_unconditional_ignores_q():
@@ -344,6 +395,36 @@ def test_layer_forward_matches_torch_layer():
         assert rows.shape == (3, 5, 32) and torch.allclose(rows, ref[:, 4:9], atol=1e-5)
 
 
+def _detr_layer_reference(layer: nn.TransformerEncoderLayer, x, pos, mask):
+    """The authors' (DETR) post-norm layer without dropout, through nn.MultiheadAttention: q = k = x + pos, v = x."""
+    att = layer.self_attn(x + pos, x + pos, x, attn_mask=mask, need_weights=False)[0]
+    h = layer.norm1(x + att)
+    return layer.norm2(h + layer.linear2(torch.relu(layer.linear1(h))))
+
+
+def test_layer_forward_with_positions_matches_multihead_attention_reference():
+    torch.manual_seed(0)
+    layer = nn.TransformerEncoderLayer(32, 4, 64, 0.0, batch_first=True).train()
+    with torch.no_grad():
+        layer.self_attn.in_proj_bias.normal_()  # a zero bias would hide a bias mix-up
+    x = torch.randn(3, 12, 32, requires_grad=True)
+    pos = torch.randn(12, 32, requires_grad=True)
+    mask = time_mask(torch.tensor([-1.0, 0, 0] + list(range(9)), dtype=torch.float32))
+    sa = layer.self_attn
+    params = [x, pos, sa.in_proj_weight, sa.in_proj_bias, layer.linear1.weight]
+    for mk in (None, mask):
+        ref, ours = _detr_layer_reference(layer, x, pos, mk), layer_forward(layer, x, mk, 0.0, pos=pos)
+        assert torch.allclose(ref, ours, atol=1e-5)
+        assert (ours - layer_forward(layer, x, mk, 0.0)).abs().max() > 1e-2  # the positions do something
+        g_ref = torch.autograd.grad(ref.square().sum(), params)
+        g_our = torch.autograd.grad(ours.square().sum(), params)
+        assert all(torch.allclose(a, b, atol=1e-4) for a, b in zip(g_ref, g_our))
+        rows = layer_forward(layer, x, mk, 0.0, rows=(4, 9), pos=pos)  # only some output tokens
+        assert rows.shape == (3, 5, 32) and torch.allclose(rows, ref[:, 4:9], atol=1e-5)
+        with torch.no_grad():  # the inference path (fused Linear + ReLU)
+            assert torch.allclose(layer_forward(layer, x, mk, 0.0, pos=pos), ref, atol=1e-5)
+
+
 def test_dropout_rate_and_scaling():
     m = dropout_mask((200_001,), 0.1)
     assert m.unique().tolist() == [0.0, 1.0] and m.dtype == torch.float32
@@ -388,10 +469,11 @@ def test_attention_dropout_switch(dropout_path, monkeypatch):
     assert VQACEConfig.from_dict(m.config.to_dict()).attention_dropout == 0.0
 
 
-def test_dropout_layer_matches_reference_with_the_same_masks(dropout_path, monkeypatch):
+@pytest.mark.parametrize("with_pos", [False, True], ids=["no_pos", "pos_on_qk"])
+def test_dropout_layer_matches_reference_with_the_same_masks(dropout_path, monkeypatch, with_pos):
     """layer_forward with dropout == nn.TransformerEncoderLayer's math with F.dropout replaced by the same masks
     (forward and every gradient), for the fused kernels (masks recomputed from their seeds) and the pure-torch
-    path (masks recorded)."""
+    path (masks recorded); so the two paths agree. With positions on q and k too (the every_layer scheme)."""
     import vqace.policies.vqace.layers as mv
     import torch.nn.functional as F
     from vqace.policies.vqace import fused_dropout
@@ -400,6 +482,7 @@ def test_dropout_layer_matches_reference_with_the_same_masks(dropout_path, monke
     p = 0.25
     layer = nn.TransformerEncoderLayer(16, 2, 32, p, batch_first=True).train()
     x = torch.randn(3, 6, 16, requires_grad=True)
+    pos = torch.randn(6, 16, requires_grad=True) if with_pos else None
     masks: list[torch.Tensor] = []
     if dropout_path == "fused":
         seeds = iter([11, -2**40 + 7, 2**62 + 3, 5])
@@ -413,13 +496,16 @@ def test_dropout_layer_matches_reference_with_the_same_masks(dropout_path, monke
             return masks[-1]
 
         monkeypatch.setattr(mv, "dropout_mask", recording)
-    ours = layer_forward(layer, x, None, p)
+    ours = layer_forward(layer, x, None, p, pos=pos)
     if dropout_path == "fused":  # the shapes each op masks: attention weights, residual, hidden, residual
         shapes = [(6, 6, 6), (3, 6, 16), (3, 6, 32), (3, 6, 16)]
         masks = [fused_dropout.keep_mask(sh, p, sd) for sh, sd in zip(shapes, drawn)]
     attn_m, res1_m, ff_m, res2_m = masks  # in the order layer_forward draws them
     sa = layer.self_attn
     qkv = F.linear(x, sa.in_proj_weight, sa.in_proj_bias).view(3, 6, 3, 2, 8).permute(2, 0, 3, 1, 4)
+    if with_pos:  # q and k from x + pos, v from x
+        qk = F.linear(x + pos, sa.in_proj_weight, sa.in_proj_bias).view(3, 6, 3, 2, 8).permute(2, 0, 3, 1, 4)
+        qkv = torch.stack([qk[0], qk[1], qkv[2]])
     att = torch.softmax(qkv[0] @ qkv[1].transpose(-1, -2) / math.sqrt(8), -1)
     att = att * attn_m.view(3, 2, 6, 6) / (1 - p)
     o = (att @ qkv[2]).transpose(1, 2).reshape(3, 6, 16)
@@ -428,7 +514,7 @@ def test_dropout_layer_matches_reference_with_the_same_masks(dropout_path, monke
     ref = layer.norm2(h + ff * res2_m / (1 - p))
     assert torch.allclose(ours, ref, atol=1e-5)
     params = [x, layer.linear1.weight, layer.linear1.bias, layer.linear2.weight, layer.linear2.bias,
-              sa.out_proj.weight, sa.in_proj_weight, sa.in_proj_bias, layer.norm1.weight]
+              sa.out_proj.weight, sa.in_proj_weight, sa.in_proj_bias, layer.norm1.weight] + ([pos] if with_pos else [])
     g1 = torch.autograd.grad(ours.square().sum(), params)
     g2 = torch.autograd.grad(ref.square().sum(), params)
     assert all(torch.allclose(a, b, atol=1e-4) for a, b in zip(g1, g2))

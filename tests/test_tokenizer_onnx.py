@@ -16,11 +16,11 @@ from vqace.policies.vqace.onnx_export import check_onnx_decoder, export_decoder 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
-@pytest.fixture(scope="module")
-def tok() -> VQACETokenizer:
+@pytest.fixture(scope="module", params=["input", "every_layer"])
+def tok(request) -> VQACETokenizer:
     torch.manual_seed(0)
     stats = {"min": torch.zeros(11), "max": torch.linspace(0.5, 2.0, 11)}
-    return VQACETokenizer(VQACEConfig.small(), stats=stats).eval()
+    return VQACETokenizer(VQACEConfig.small(position_scheme=request.param), stats=stats).eval()
 
 
 def test_full_decoder_export(tok, tmp_path):

@@ -17,6 +17,9 @@ from vqace.hand import joints as _joints
 #: Version of the checkpoint layout (config.json + model.safetensors). Bump when the state dict changes meaning.
 FORMAT_VERSION = 1
 
+#: How the tokenizer's stacks get position information (see ``VQACEConfig.position_scheme``).
+POSITION_SCHEMES = ("input", "every_layer")
+
 #: Quantiser names understood by :func:`vqace.policies.vqace.quantizers.build_quantizer`.
 QUANTIZERS = ("ema_vq", "vae", "fsq", "rvq")
 
@@ -53,6 +56,16 @@ class VQACEConfig:
         conditional: Condition encoder and decoder on q_t. ``False`` is the paper's unconditional ablation.
         encoder_causal: Time-causal encoder; then latent k gets time k * n / m in both encoder and decoder.
         decoder_causal: Time-causal decoder: output step t never depends on inputs of later steps.
+        position_scheme: ``"every_layer"``: the VQ-ACE authors' (DETR-style) transformer: position embeddings
+            (the actions' sinusoidal PE in the encoder, the 5 learned latent PEs in the decoder) are added to the
+            queries and keys of every attention layer, values carry content only, and every learned token (encoder
+            queries, latent PEs, decoder step queries) starts at N(0, 1). ``"input"``: positions are added once to
+            the input tokens (vqace before 2026-12-17; a ``config.json`` without this field loads as ``"input"``).
+        decode_residual: Decode chunks relative to q_t: the encoder sees the motion ``(a_i - q_t)`` and the decoder
+            outputs ``q_t + residual_scale * delta`` (both in the [-1, 1] normalised units), with the output layer
+            zero-initialised, so an untrained tokenizer predicts "hold q_t". Needs ``conditional``. ``False``: the
+            decoder outputs the absolute chunk, as the authors do.
+        residual_scale: Size of one output unit of the residual decoder, in normalised units (``decode_residual``).
         short_chunk_steps: Steps of the one-token short chunk (:meth:`VQACETokenizer.decode_short`, the RL
             section's action; also its ONNX export and TensorDict module), at most ``chunk_size``.
         quantizer: ``"ema_vq"`` (paper), ``"vae"`` (continuous ablation, KL loss), ``"fsq"`` or ``"rvq"``.
@@ -85,6 +98,9 @@ class VQACEConfig:
     conditional: bool = True
     encoder_causal: bool = False
     decoder_causal: bool = True
+    position_scheme: str = "input"
+    decode_residual: bool = False
+    residual_scale: float = 0.25
     short_chunk_steps: int = 10
     quantizer: str = "ema_vq"
     codebook_per_token: bool = False
@@ -107,10 +123,10 @@ class VQACEConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 fail(name, "must be a positive integer")
-        for name in ("conditional", "encoder_causal", "decoder_causal", "codebook_per_token"):
+        for name in ("conditional", "encoder_causal", "decoder_causal", "codebook_per_token", "decode_residual"):
             if not isinstance(getattr(self, name), bool):
                 fail(name, "must be true or false")
-        for name in ("dropout", "commitment_weight", "kl_weight", "laplace_eps", "fps"):
+        for name in ("dropout", "commitment_weight", "kl_weight", "laplace_eps", "fps", "residual_scale"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 fail(name, "must be a finite number")
@@ -130,12 +146,18 @@ class VQACEConfig:
             fail("laplace_eps", "must be > 0")
         if self.fps <= 0:
             fail("fps", "must be > 0")
+        if self.residual_scale <= 0:
+            fail("residual_scale", "must be > 0")
+        if self.decode_residual and not self.conditional:
+            fail("decode_residual", "needs conditional=True (the chunk is decoded relative to q_t)")
         if self.short_chunk_steps > self.chunk_size:
             fail("short_chunk_steps", f"must be <= chunk_size={self.chunk_size}")
         if self.d_model % self.n_heads:
             fail("n_heads", f"must divide d_model={self.d_model}")
         if self.format_version > FORMAT_VERSION:
             fail("format_version", f"is newer than this vqace understands ({FORMAT_VERSION}); upgrade vqace")
+        if self.position_scheme not in POSITION_SCHEMES:
+            fail("position_scheme", f"must be one of {list(POSITION_SCHEMES)}")
         if self.quantizer not in QUANTIZERS:
             fail("quantizer", f"must be one of {list(QUANTIZERS)}")
         if self.codebook_per_token and self.quantizer != "ema_vq":
@@ -226,6 +248,9 @@ class VQACEConfig:
         unknown = sorted(set(data) - known)
         if unknown:
             raise InputError(f"{where}: unknown config field {unknown[0]!r} (known fields: {sorted(known)})")
+        if "format_version" in data and "position_scheme" not in data:
+            # a config.json from before position_scheme existed: its weights were trained with the input scheme
+            data = {**data, "position_scheme": "input"}
         try:
             return cls(**data)
         except InputError as exc:

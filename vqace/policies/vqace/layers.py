@@ -44,8 +44,10 @@ def _keep(x: Tensor, p: float, fused: bool = False) -> Tensor:
 class _SplitHeads(torch.autograd.Function):
     """(B*S, 3d) q|k|v projections (a bare ``mm``) + bias -> q, k, v as (B*H, S, dh), one pass each way.
 
-    The plain ops take more: ``addmm`` copies the bias into its output first, three reshapes copy q, k and v
-    apart for ``bmm``, and the backward of ``unbind`` + ``permute`` stacks and then copies the gradients again.
+    ``bias`` is the in-projection bias (3d,), or a per-token bias (S, 3d) (the projected positions of
+    :func:`layer_forward`'s ``pos`` on q and k). The plain ops take more: ``addmm`` copies the bias into its output
+    first, three reshapes copy q, k and v apart for ``bmm``, and the backward of ``unbind`` + ``permute`` stacks
+    and then copies the gradients again.
     """
 
     @staticmethod
@@ -53,8 +55,12 @@ class _SplitHeads(torch.autograd.Function):
         n, d3 = qkv.shape
         s, dh = n // b, d3 // (3 * h)
         out = torch.empty(3, b, h, s, dh, dtype=qkv.dtype, device=qkv.device)
-        torch.add(qkv.view(b, s, 3, h, dh).permute(2, 0, 3, 1, 4), bias.view(3, 1, h, 1, dh), out=out)
-        ctx.dims, ctx.dtype, ctx.device = (b, s, h, dh), qkv.dtype, qkv.device
+        if bias.dim() == 1:
+            bias_v = bias.view(3, 1, h, 1, dh)
+        else:  # (S, 3d) -> (3, 1, H, S, dh)
+            bias_v = bias.view(s, 3, h, dh).permute(1, 2, 0, 3).unsqueeze(1)
+        torch.add(qkv.view(b, s, 3, h, dh).permute(2, 0, 3, 1, 4), bias_v, out=out)
+        ctx.dims, ctx.dtype, ctx.device, ctx.per_token = (b, s, h, dh), qkv.dtype, qkv.device, bias.dim() == 2
         return tuple(out.view(3, b * h, s, dh).unbind(0))
 
     @staticmethod
@@ -68,11 +74,13 @@ class _SplitHeads(torch.autograd.Function):
             else:
                 gp[i].copy_(gi.unflatten(0, (b, h)))
         g2 = g.view(b * s, 3 * h * dh)
-        return g2, g2.sum(0), None, None
+        g_bias = g.view(b, s * 3 * h * dh).sum(0).view(s, 3 * h * dh) if ctx.per_token else g2.sum(0)
+        return g2, g_bias, None, None
 
 
 def layer_forward(layer: nn.TransformerEncoderLayer, x: Tensor, mask: Tensor | None, p: float,
-                  rows: tuple[int, int] | None = None, attn_p: float | None = None) -> Tensor:
+                  rows: tuple[int, int] | None = None, attn_p: float | None = None,
+                  pos: Tensor | None = None) -> Tensor:
     """Forward of a post-norm ReLU ``nn.TransformerEncoderLayer`` (batch_first) with its parameters, dropout ``p``.
 
     With ``p = layer.dropout.p`` this computes what ``layer(x, src_mask=mask)`` computes in training mode (dropout
@@ -82,6 +90,11 @@ def layer_forward(layer: nn.TransformerEncoderLayer, x: Tensor, mask: Tensor | N
     recomputed in the backward, feed-forward bias + ReLU + dropout in one pass) when they could be built. With
     ``p = 0`` it is the eval-mode layer in plain ops (scaled-dot-product attention), which ``torch.export`` /
     ONNX can trace.
+
+    With ``pos`` the layer is DETR's (the VQ-ACE authors' ``TransformerEncoderLayer.forward_post``): the position
+    embeddings are added to the queries and keys, not to the values, i.e. ``self_attn(x + pos, x + pos, x)``.
+    Since ``(x + pos) W^T = x W^T + pos W^T``, they enter as a per-token bias ``pos W_qk^T`` (S, 2d) of the q and
+    k projections, computed once per layer and call (not per batch row).
 
     Args:
         layer: The layer whose parameters to use.
@@ -93,6 +106,7 @@ def layer_forward(layer: nn.TransformerEncoderLayer, x: Tensor, mask: Tensor | N
             output steps of the decoder), which saves most of the encoder's last layer.
         attn_p: Dropout on the attention weights (default ``p``, as in ``nn.TransformerEncoderLayer``). With 0
             the attention runs in the fused scaled-dot-product kernel.
+        pos: (S, d) position embeddings added to the queries and keys only, or None.
 
     Returns:
         (B, S, d) output tokens, or (B, stop - start, d) with ``rows``.
@@ -105,17 +119,26 @@ def layer_forward(layer: nn.TransformerEncoderLayer, x: Tensor, mask: Tensor | N
     attn_p = p if attn_p is None else attn_p
     # training on a float32 CPU tensor: the one-pass dropout kernels, with every bias folded into a kernel
     fused = (p > 0.0 or attn_p > 0.0) and fused_dropout.usable(x)
+    if pos is not None:  # per-token bias (S, 3d): the positions' share of q and k, the plain bias of v
+        bias = torch.cat([F.linear(pos, w[: 2 * d], bias[: 2 * d]), bias[2 * d:].expand(s, d)], dim=1)
     if rows is None:
         r = s
         if fused:
             q, k, v = _SplitHeads.apply(F.linear(x, w).view(b * s, 3 * d), bias, b, h)  # (B*H, S, dh)
         else:
-            q, k, v = F.linear(x, w, bias).view(b, s, 3, h, dh).permute(2, 0, 3, 1, 4).unbind(0)  # (B, H, S, dh)
+            qkv = F.linear(x, w, bias) if pos is None else F.linear(x, w) + bias
+            q, k, v = qkv.view(b, s, 3, h, dh).permute(2, 0, 3, 1, 4).unbind(0)  # (B, H, S, dh)
     else:
         x_all, x = x, x[:, rows[0]: rows[1]]
         r = rows[1] - rows[0]
-        q = F.linear(x, w[:d], bias[:d]).view(b, r, h, dh).transpose(1, 2)  # (B, H, R, dh)
-        k, v = F.linear(x_all, w[d:], bias[d:]).view(b, s, 2, h, dh).permute(2, 0, 3, 1, 4).unbind(0)
+        if pos is None:
+            q = F.linear(x, w[:d], bias[:d])
+            kv = F.linear(x_all, w[d:], bias[d:])
+        else:
+            q = F.linear(x, w[:d]) + bias[rows[0]: rows[1], :d]
+            kv = F.linear(x_all, w[d:]) + bias[:, d:]
+        q = q.view(b, r, h, dh).transpose(1, 2)  # (B, H, R, dh)
+        k, v = kv.view(b, s, 2, h, dh).permute(2, 0, 3, 1, 4).unbind(0)
         if mask is not None:
             mask = mask[rows[0]: rows[1]]
     # Inverted dropout's 1/(1-p) is folded into the next weight instead of a pass over the activations:
@@ -163,8 +186,12 @@ def build_stack(cfg: VQACEConfig) -> nn.TransformerEncoder:
     return stack
 
 
-def run_stack(stack: nn.TransformerEncoder, x: Tensor, mask: Tensor | None, rows: tuple[int, int]) -> Tensor:
-    """Run a stack on x (B, S, d) through :func:`layer_forward`; returns the tokens ``rows`` (B, R, d) of the last layer.
+def run_stack(stack: nn.TransformerEncoder, x: Tensor, mask: Tensor | None, rows: tuple[int, int],
+              pos: Tensor | None = None) -> Tensor:
+    """Run a stack on x (B, S, d) through :func:`layer_forward`; returns the tokens ``rows`` (B, R, d) of its last
+    layer.
+
+    ``pos`` (S, d), if given, is added to the queries and keys of every layer (see :func:`layer_forward`).
 
     The layers' own forward is bypassed: in training, layer_forward's dropout is ~3x cheaper; in eval, the fused
     C++ path of nn.TransformerEncoderLayer falls back to bmm + masked softmax whenever a mask is given (7x slower
@@ -179,5 +206,5 @@ def run_stack(stack: nn.TransformerEncoder, x: Tensor, mask: Tensor | None, rows
     r, s = rows[1] - rows[0], x.shape[1]
     few = 2 * r <= s or (r < s and x.shape[0] >= 16)
     for i, layer in enumerate(stack.layers):
-        x = layer_forward(layer, x, mask, p, rows if few and i == last else None, attn_p)
+        x = layer_forward(layer, x, mask, p, rows if few and i == last else None, attn_p, pos)
     return x if few else x[:, rows[0]: rows[1]]

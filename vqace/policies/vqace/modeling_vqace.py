@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 import torch
 from huggingface_hub import PyTorchModelHubMixin
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from vqace import keys
@@ -88,15 +89,21 @@ class VQACETokenizer(nn.Module, PyTorchModelHubMixin, library_name="vqace", lice
         self.refresh_normalization()
 
         # encoder: [q_t | a_1..a_n | m queries] -> z
+        self._every_layer = cfg.position_scheme == "every_layer"
+        n_q = 1 if cfg.conditional else 0
         self.enc_q = nn.Linear(a, d) if cfg.conditional else None
         self.enc_action = nn.Linear(a, d)
-        self.register_buffer("enc_pe", sinusoidal_embedding(n, d), persistent=False)  # (n, d)
+        pe = sinusoidal_embedding(n, d)  # (n, d)
+        if self._every_layer:  # added to q and k of every layer: the steps' PE, zero on q_t and the queries
+            pe = F.pad(pe, (0, 0, n_q, m))  # (S_enc, d)
+        self.register_buffer("enc_pe", pe, persistent=False)
         # The position embeddings that tell the five latent tokens apart start at N(0, 1) (nn.Embedding's
         # default, which the authors' ACT-based code uses) on both sides of the bottleneck. At GPT-style std 0.02
         # the encoder's five query outputs come out as near copies (0.6-0.9 % apart), the decoder cannot tell
         # the latents apart, and training settles on constant sequences (k, k, k, k, k): about 2 of the 10 bits
         # (docs/results.md, "Token collapse"). The decoder's 50 step queries stay at 0.02: at N(0, 1) they
-        # drown the latents and nothing is learned.
+        # drown the latents and nothing is learned. With positions on q and k of every layer (the authors' scheme)
+        # the latent PE is no content and all learned tokens start at N(0, 1), as the authors' nn.Embeddings.
         self.enc_queries = nn.Parameter(torch.randn(m, d))  # (m, d)
         self.encoder = build_stack(cfg)
         head = cfg.latent_dim * (2 if cfg.quantizer == "vae" else 1)
@@ -106,12 +113,15 @@ class VQACETokenizer(nn.Module, PyTorchModelHubMixin, library_name="vqace", lice
         self.dec_q = nn.Linear(a, d) if cfg.conditional else None
         self.dec_latent = nn.Linear(cfg.latent_dim, d)
         self.dec_latent_pe = nn.Parameter(torch.randn(m, d))  # (m, d), N(0, 1) as enc_queries
-        self.dec_queries = nn.Parameter(torch.randn(n, d) * 0.02)  # (n, d)
+        self.dec_queries = nn.Parameter(torch.randn(n, d) * (1.0 if self._every_layer else 0.02))  # (n, d)
         self.decoder = build_stack(cfg)
         self.dec_out = nn.Linear(d, a)
+        if cfg.decode_residual:  # q_t + 0: an untrained residual decoder holds q_t
+            nn.init.zeros_(self.dec_out.weight)
+            nn.init.zeros_(self.dec_out.bias)
 
         # token times and the additive masks they imply (float, so the layers do not re-convert them per call)
-        qt = [-1.0] if cfg.conditional else []
+        qt = [-1.0] * n_q
         lat_t = [k * n / m for k in range(m)] if cfg.encoder_causal else [0.0] * m
         steps = [float(i) for i in range(n)]
         enc_times = torch.tensor(qt + steps + lat_t)
@@ -193,18 +203,24 @@ class VQACETokenizer(nn.Module, PyTorchModelHubMixin, library_name="vqace", lice
 
     # ------------------------------------------------------------------ stacks
     @staticmethod
-    def _run(stack: nn.TransformerEncoder, x: Tensor, mask: Tensor | None, rows: tuple[int, int]) -> Tensor:
-        """Run a stack on x (B, S, d); returns the tokens ``rows`` (B, R, d) of the last layer (:func:`run_stack`)."""
-        return run_stack(stack, x, mask, rows)
+    def _run(stack: nn.TransformerEncoder, x: Tensor, mask: Tensor | None, rows: tuple[int, int],
+             pos: Tensor | None = None) -> Tensor:
+        """Run a stack on x (B, S, d) (``pos`` (S, d) on q and k of every layer); returns the tokens ``rows``
+        (B, R, d) of the last layer (:func:`run_stack`)."""
+        return run_stack(stack, x, mask, rows, pos)
 
     def _encode_latents(self, qn: Tensor | None, an: Tensor) -> Tensor:
         """Normalised q (B, A) | None, actions (B, n, A) -> encoder head output (B, m, D or 2D)."""
         b = an.shape[0]
         parts = [] if qn is None else [self.enc_q(qn).unsqueeze(1)]  # (B, 1, d)
-        parts += [self.enc_action(an) + self.enc_pe, self.enc_queries.expand(b, -1, -1)]
+        if self.config.decode_residual:  # the motion relative to q_t, in residual units
+            an = (an - qn.unsqueeze(1)) * (1.0 / self.config.residual_scale)
+        act = self.enc_action(an)  # (B, n, d)
+        pos = self.enc_pe if self._every_layer else None
+        parts += [act if self._every_layer else act + self.enc_pe, self.enc_queries.expand(b, -1, -1)]
         x = torch.cat(parts, dim=1)  # (B, S_enc, d)
         s = x.shape[1]
-        x = self._run(self.encoder, x, self.enc_mask, (s - self.config.num_tokens, s))  # (B, m, d)
+        x = self._run(self.encoder, x, self.enc_mask, (s - self.config.num_tokens, s), pos)  # (B, m, d)
         return self.enc_out(x)
 
     def _decode_norm(self, qn: Tensor | None, z: Tensor, start: int, num: int) -> Tensor:
@@ -212,14 +228,20 @@ class VQACETokenizer(nn.Module, PyTorchModelHubMixin, library_name="vqace", lice
         b = z.shape[0]
         n_out = start + num if self.config.decoder_causal else self.config.chunk_size
         parts = [] if qn is None else [self.dec_q(qn).unsqueeze(1)]
-        parts += [self.dec_latent(z) + self.dec_latent_pe, self.dec_queries[:n_out].expand(b, -1, -1)]
+        lat = self.dec_latent(z)  # (B, m, d)
+        pos = None
+        if self._every_layer:  # the latent PE on q and k of every layer, zero on q_t and the step queries
+            pos = F.pad(self.dec_latent_pe, (0, 0, self._n_prefix - self.config.num_tokens, n_out))
+        parts += [lat if self._every_layer else lat + self.dec_latent_pe, self.dec_queries[:n_out].expand(b, -1, -1)]
         x = torch.cat(parts, dim=1)  # (B, P + n_out, d)
         mask = self.dec_mask
         if mask is not None and n_out < self.config.chunk_size:
             s = self._n_prefix + n_out
             mask = mask[:s, :s]
         p = self._n_prefix
-        x = self._run(self.decoder, x, mask, (p + start, p + start + num))  # (B, num, d)
+        x = self._run(self.decoder, x, mask, (p + start, p + start + num), pos)  # (B, num, d)
+        if self.config.decode_residual:
+            return qn.unsqueeze(1) + self.config.residual_scale * self.dec_out(x)  # q_t + scale * delta
         return self.dec_out(x)  # (B, num, A)
 
     # ------------------------------------------------------------------ training

@@ -56,13 +56,25 @@ def sample_tokens(nominal: np.ndarray, k: int, p: float, codebook_size: int,
 
 
 def resolve_tokenizer(tokenizer, default: str = "REFERENCE"):
-    """A tokenizer object, a folder / hub id, or ``None`` (the shipped ``vqace.policies.vqace.<default>``)."""
+    """A tokenizer object, a folder / hub id, or ``None`` (the shipped ``vqace.policies.vqace.<default>``, looked up
+    only now, so that this module imports while the reference models are absent)."""
+    import importlib
+    from pathlib import Path
+
     from vqace.policies import vqace as vq
 
     if tokenizer is None:
         tokenizer = getattr(vq, default, None)
         if tokenizer is None:
+            try:
+                tokenizer = getattr(importlib.import_module("vqace.policies.vqace.reference"), default, None)
+            except ModuleNotFoundError:
+                tokenizer = None
+        if tokenizer is None:
             raise InputError(f"tokenizer: vqace.policies.vqace.{default} is not available in this checkout; "
+                             "pass a tokenizer folder or hub id")
+        if Path(str(tokenizer)).is_absolute() and not Path(str(tokenizer)).exists():
+            raise InputError(f"tokenizer: the shipped vqace.policies.vqace.{default} ({tokenizer}) is not there; "
                              "pass a tokenizer folder or hub id")
     if isinstance(tokenizer, vq.VQACETokenizer):
         return tokenizer

@@ -1,0 +1,250 @@
+"""Run a sampling MPC planner on a task for a few seeds and report its cost against holding still.
+
+    python recipes/mpc.py --task ball_rolling --planner spline --samples 16 --seconds 4 --seeds 0 1 2
+    python recipes/mpc.py --task ball_rolling --planner latent --tokenizer outputs/tokenizer/model --samples 40
+    python recipes/mpc.py --task object_picking --planner vae --tokenizer outputs/vae/model --compute-penalty 1
+    python recipes/mpc.py ... --video outputs/mpc.mp4 --set sigma=0.2 --set num_knots=6
+
+Planners: ``spline`` (MuJoCo MPC's predictive sampling, the baseline), ``latent`` (the paper's latent sampling over
+a VQ-ACE tokenizer, default ``vqace.policies.vqace.REFERENCE``), ``latent-unconditional`` (the same over an
+unconditional tokenizer, default ``REFERENCE_UNCONDITIONAL``), ``vae`` (continuous latents explored as splines,
+default ``REFERENCE_VAE``). Settings come from ``recipes/mpc.yaml`` (``--config`` another file), then the flags.
+
+Each seed runs one episode of ``--seconds`` on ``make_env(task, seed=seed, emit_state=True)`` through TorchRL's
+``env.rollout(policy=planner)``, then the same episode with every actuator held at its initial target (``hold``).
+An episode that terminates early (ball dropped) keeps its last step's cost and metric until ``--seconds`` in every
+mean. The last line printed is one JSON object: task, planner, samples, seconds, seeds, mean_cost, hold_cost,
+task_metric (ball_rolling: orientation error to the reference, rad; object_picking: pinch point-object distance,
+m), hold_task_metric, success_rate (episodes that did not terminate and succeeded: ball_rolling at the last step,
+object_picking at least one trial won), hold_success_rate,
+planning_ms (mean wall time of one planning iteration) and per-seed values.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import yaml
+from torchrl.envs import InitTracker, TransformedEnv
+from tqdm import tqdm
+
+from vqace import keys as K
+from vqace.cli import main_wrapper
+from vqace.envs import make_env
+from vqace.errors import CompatibilityError, InputError
+from vqace.policies.mpc import LatentSampling, LatentSamplingConfig, PredictiveSampling, PredictiveSamplingConfig
+
+PROG = "mpc"
+DEFAULTS_FILE = Path(__file__).with_suffix(".yaml")
+PLANNERS = {  # name -> (config class, shipped default tokenizer)
+    "spline": (PredictiveSamplingConfig, None),
+    "latent": (LatentSamplingConfig, "REFERENCE"),
+    "latent-unconditional": (LatentSamplingConfig, "REFERENCE_UNCONDITIONAL"),
+    "vae": (LatentSamplingConfig, "REFERENCE_VAE"),
+}
+#: task -> (what task_metric measures, function of the env's current physics -> (N,)), read after every step.
+METRICS = {
+    "ball_rolling": ("orientation error to the reference (rad)",
+                     lambda env: env.orientation_error(env.physics(), env.goal)),
+    "object_picking": ("pinch point-object distance (m)",
+                       lambda env: np.linalg.norm(env.residuals(env.physics(), env.goal)["reach"], axis=-1)),
+}
+#: task -> when an episode counts as a success (besides not terminating): "final" (success at its last step) or
+#: "count" (at least one trial won: tasks that re-randomise the goal after a success).
+SUCCESS_RULES = {"ball_rolling": "final", "object_picking": "count", "cube_reorientation": "count"}
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
+    p.add_argument("--task", required=True)
+    p.add_argument("--planner", required=True, choices=sorted(PLANNERS))
+    p.add_argument("--samples", type=int, default=40, help="N, candidates per iteration")
+    p.add_argument("--seconds", type=float, default=5.0, help="episode length (s)")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0])
+    p.add_argument("--tokenizer", help="tokenizer folder or hub id (latent planners)")
+    p.add_argument("--compute-penalty", type=float, help="R: the env advances max(1, round(R t_plan / dt)) steps "
+                                                          "per iteration (default: one iteration per step)")
+    p.add_argument("--horizon", type=float, help="planning horizon (s)")
+    p.add_argument("--planning-timestep", type=float, help="physics timestep of the planning model (s)")
+    p.add_argument("--config", type=Path, default=DEFAULTS_FILE, help="YAML of planner settings")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE",
+                   help="override one planner config field (value parsed as YAML)")
+    p.add_argument("--video", type=Path, help="write the first seed's episode as MP4")
+    p.add_argument("--no-hold", action="store_true", help="skip the hold baseline")
+    p.add_argument("--nthread", type=int, help="rollout threads of the planner")
+    return p.parse_args(argv)
+
+
+def planner_config(args):
+    cls, _ = PLANNERS[args.planner]
+    try:
+        sections = yaml.safe_load(args.config.read_text()) or {}
+    except OSError as exc:
+        raise InputError(f"{args.config}: cannot read: {exc.strerror}") from None
+    except yaml.YAMLError as exc:
+        raise InputError(f"{args.config}: not valid YAML: {' '.join(str(exc).split())}") from None
+    if not isinstance(sections, dict):
+        raise InputError(f"{args.config}: expected one mapping per planner")
+    fields = dict(sections.get(args.planner) or {})
+    for item in args.overrides:
+        name, sep, value = item.partition("=")
+        if not sep or not name:
+            raise InputError(f"--set: expected FIELD=VALUE, got {item!r}")
+        fields[name.strip()] = yaml.safe_load(value)
+    fields.update(task=args.task, num_samples=args.samples)
+    for flag, name in (("horizon", "horizon"), ("planning_timestep", "planning_timestep"),
+                       ("compute_penalty", "compute_penalty"), ("nthread", "nthread")):
+        if getattr(args, flag) is not None:
+            fields[name] = getattr(args, flag)
+    if cls is LatentSamplingConfig and args.tokenizer:
+        fields["tokenizer"] = args.tokenizer
+    return cls.from_dict(fields, where=f"{args.config} [{args.planner}]")
+
+
+def build_planner(args, config):
+    cls, default = PLANNERS[args.planner]
+    if cls is PredictiveSamplingConfig:
+        if args.tokenizer:
+            raise InputError("--tokenizer: the spline planner uses no tokenizer")
+        return PredictiveSampling(config)
+    planner = LatentSampling(config, default_tokenizer=default)
+    tc = planner.tokenizer.config
+    name = config.tokenizer or f"vqace.policies.vqace.{default}"
+    if args.planner == "vae" and tc.is_discrete:
+        raise CompatibilityError(f"tokenizer {name}: the vae planner needs a VAE tokenizer, got quantizer "
+                                 f"{tc.quantizer!r}")
+    if args.planner != "vae" and not tc.is_discrete:
+        raise CompatibilityError(f"tokenizer {name}: a VAE tokenizer runs with --planner vae")
+    if args.planner == "latent-unconditional" and tc.conditional:
+        raise CompatibilityError(f"tokenizer {name}: --planner latent-unconditional needs an unconditional tokenizer")
+    return planner
+
+
+def padded(values: np.ndarray, steps: int) -> np.ndarray:
+    """Per-step values of an episode that may have ended early, the last one held until ``steps``."""
+    values = np.asarray(values, dtype=np.float64).reshape(-1)
+    if len(values) >= steps:
+        return values[:steps]
+    return np.concatenate([values, np.full(steps - len(values), values[-1])])
+
+
+def run_episode(env, policy, steps: int, bar, metric=None, frames: list | None = None):
+    """One episode through TorchRL's ``env.rollout``; returns the rollout and the per-step task metric."""
+    values = []
+
+    def callback(e, td):
+        bar.update(1)
+        if metric is not None:
+            values.append(float(np.asarray(metric(e.base_env))[0]))
+        if frames is not None:
+            frames.append(e.base_env.render(0))
+
+    td = env.reset()
+    if frames is not None:
+        frames.append(env.base_env.render(0))
+    td = env.rollout(steps, policy=policy, tensordict=td, auto_reset=False, break_when_any_done=True,
+                     callback=callback)
+    return td, values
+
+
+def summarise(td, steps: int, metric_values: list[float], rule: str = "final") -> dict:
+    nxt = td["next"]
+    cost = padded(nxt[K.COST][0].numpy(), steps)
+    out = {"cost": float(cost.mean()), "steps_run": int(nxt[K.COST].shape[1])}
+    if metric_values:
+        out["task_metric"] = float(padded(np.array(metric_values), steps).mean())
+    terminated = bool(nxt[K.TERMINATED].any())
+    success = nxt[K.SUCCESS][0].reshape(-1).numpy()
+    out["terminated"] = terminated
+    out["success_fraction"] = float(padded(success & ~terminated, steps).mean())
+    if rule == "count":  # the task re-randomises after a success: one won trial is a success
+        won = bool(nxt[K.SUCCESS_COUNT][0, -1].item() > 0)
+    else:  # the task holds a state: it must hold at the end
+        won = bool(success[-1])
+    out["success"] = won and not terminated
+    return out
+
+
+class HoldPolicy:
+    """Every actuator held at the target the env was reset with (read from ``sim_state``'s ctrl columns)."""
+
+    def __init__(self, ctrl_columns: np.ndarray) -> None:
+        self.columns = torch.as_tensor(ctrl_columns)
+        self.held = None
+
+    def __call__(self, td):
+        if self.held is None:
+            self.held = td[K.SIM_STATE][:, self.columns].to(td[K.GOAL].dtype)
+        return td.set(K.ACTION, self.held.clone())
+
+
+@main_wrapper(PROG)
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    torch.set_num_threads(1)
+    config = planner_config(args)
+    planner = build_planner(args, config)
+    steps = int(round(args.seconds * config.control_hz))
+    if steps < 1:
+        raise InputError(f"--seconds: {args.seconds} s is shorter than one control step")
+    metric_name, metric = METRICS.get(args.task, ("none", None))
+    runs = {"planner": [], "hold": []}
+    total = steps * len(args.seeds) * (1 if args.no_hold else 2)
+    frames = [] if args.video else None
+    ms = []
+    t0 = time.perf_counter()
+    with tqdm(total=total, desc=f"{args.task} {args.planner} N={args.samples}", unit="step") as bar:
+        for i, seed in enumerate(args.seeds):
+            env = TransformedEnv(make_env(args.task, num_envs=1, seed=seed, emit_state=True,
+                                          max_episode_steps=steps, control_hz=config.control_hz), InitTracker())
+            planner.reset_plans()
+            planner.rng = np.random.default_rng(seed)
+            td, values = run_episode(env, planner, steps, bar, metric, frames if i == 0 else None)
+            replanned = td[K.MPC_REPLANNED].reshape(-1).numpy()
+            ms.extend(td[K.MPC_PLANNING_MS].reshape(-1).numpy()[replanned].tolist())
+            runs["planner"].append(dict(seed=seed, **summarise(td, steps, values, SUCCESS_RULES.get(args.task, "final"))))
+            if not args.no_hold:
+                env.set_seed(seed)  # the same reset draw as the planner's episode
+                held = HoldPolicy(planner.env.ctrl_columns)
+                td, values = run_episode(env, held, steps, bar, metric)
+                runs["hold"].append(dict(seed=seed, **summarise(td, steps, values, SUCCESS_RULES.get(args.task, "final"))))
+            env.close()
+    planner.close()
+    if frames:
+        from vqace.envs.render import write_video
+
+        write_video(frames, args.video, fps=config.control_hz)
+
+    def mean(rows, key):
+        vals = [r[key] for r in rows if key in r]
+        return float(np.mean(vals)) if vals else None
+
+    result = {
+        "task": args.task, "planner": args.planner, "samples": args.samples, "seconds": args.seconds,
+        "seeds": args.seeds, "mean_cost": mean(runs["planner"], "cost"), "hold_cost": mean(runs["hold"], "cost"),
+        "task_metric": mean(runs["planner"], "task_metric"), "hold_task_metric": mean(runs["hold"], "task_metric"),
+        "task_metric_name": metric_name,
+        "success_rate": mean(runs["planner"], "success"), "hold_success_rate": mean(runs["hold"], "success"),
+        "planning_ms": float(np.mean(ms)) if ms else None, "compute_penalty": config.compute_penalty,
+        "planning_timestep": config.planning_timestep, "tokenizer": getattr(planner, "tokenizer", None) and (
+            config.tokenizer or f"vqace.policies.vqace.{PLANNERS[args.planner][1]}"),
+        "config": config.to_dict(), "wall_s": round(time.perf_counter() - t0, 1),
+        "per_seed": runs,
+    }
+    if result["hold_cost"]:
+        result["cost_vs_hold"] = result["mean_cost"] / result["hold_cost"]
+    if args.video:
+        result["video"] = str(args.video)
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

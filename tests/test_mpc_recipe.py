@@ -1,0 +1,61 @@
+"""recipes/mpc.py end to end on tiny settings: the JSON line, the hold baseline, refusals without tracebacks."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from vqace.policies.vqace import VQACEConfig, VQACETokenizer
+
+RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "mpc.py"
+TINY = ["--task", "ball_rolling", "--samples", "3", "--seconds", "0.1", "--horizon", "0.04", "--nthread", "1"]
+
+
+@pytest.fixture(scope="module")
+def recipe():
+    spec = importlib.util.spec_from_file_location("mpc_recipe", RECIPE)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def last_json(capsys) -> dict:
+    return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+
+
+def test_spline_run_reports_the_json_line(recipe, capsys):
+    assert recipe.main(TINY + ["--planner", "spline", "--seeds", "0", "1"]) == 0
+    out = last_json(capsys)
+    for key in ("task", "planner", "samples", "seconds", "seeds", "mean_cost", "hold_cost", "task_metric",
+                "hold_task_metric", "success_rate", "planning_ms"):
+        assert key in out, key
+    assert out["seeds"] == [0, 1] and len(out["per_seed"]["hold"]) == 2
+    assert out["mean_cost"] > 0 and out["planning_ms"] > 0
+
+
+def test_latent_run_with_a_tokenizer_folder(recipe, capsys, tmp_path):
+    torch.manual_seed(0)
+    VQACETokenizer(VQACEConfig.small()).save_pretrained(tmp_path / "tok")
+    assert recipe.main(TINY + ["--planner", "latent", "--seeds", "0", "--tokenizer", str(tmp_path / "tok"),
+                               "--no-hold", "--compute-penalty", "1"]) == 0
+    out = last_json(capsys)
+    assert out["planner"] == "latent" and out["hold_cost"] is None and out["compute_penalty"] == 1.0
+
+
+def test_mismatched_tokenizer_is_one_line_and_exit_2(recipe, capsys, tmp_path):
+    VQACETokenizer(VQACEConfig.small(fps=30.0)).save_pretrained(tmp_path / "tok30")
+    assert recipe.main(TINY + ["--planner", "latent", "--tokenizer", str(tmp_path / "tok30")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "fps" in err[0] and "Traceback" not in err[0]
+
+
+def test_wrong_kind_of_tokenizer_and_bad_field_are_refused(recipe, capsys, tmp_path):
+    VQACETokenizer(VQACEConfig.small()).save_pretrained(tmp_path / "vq")
+    assert recipe.main(TINY + ["--planner", "vae", "--tokenizer", str(tmp_path / "vq")]) == 2
+    assert "VAE tokenizer" in capsys.readouterr().err
+    assert recipe.main(TINY + ["--planner", "spline", "--set", "sigmaa=0.2"]) == 2
+    assert "unknown field 'sigmaa'" in capsys.readouterr().err

@@ -30,12 +30,13 @@ import torch
 from tqdm import tqdm
 
 from vqace.cli import main_wrapper
+from vqace.demo import DEFAULT_DATASET
 from vqace.errors import CompatibilityError, InputError
 from vqace.hand import joints as J
 from vqace.policies.baselines import DCTCodec, HoldCodec, KMeansCodec, PCACodec
 from vqace.policies.vqace import VQACETokenizer
 from vqace.policies.vqace.data import ChunkWindows, load_frames, split_episodes
-from vqace.policies.vqace.training import DEFAULT_DATASET, PRESETS, TrainConfig, chunk_errors, train
+from vqace.policies.vqace.training import PRESETS, TrainConfig, chunk_errors, train
 
 PROG = "eval_tokenizer"
 VARIANTS = {  # name -> (TrainConfig fields, checkpoint flag)

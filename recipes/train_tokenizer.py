@@ -24,8 +24,9 @@ import yaml
 from tqdm import tqdm
 
 from vqace.cli import main_wrapper
+from vqace.demo import DEFAULT_DATASET
 from vqace.errors import InputError
-from vqace.policies.vqace.training import DEFAULT_DATASET, PRESETS, QUANTIZER_CHOICES, TrainConfig, train
+from vqace.policies.vqace.training import PRESETS, QUANTIZER_CHOICES, TrainConfig, train
 
 PROG = "train_tokenizer"
 DEFAULTS_FILE = Path(__file__).with_suffix(".yaml")

@@ -14,7 +14,8 @@ from safetensors.torch import load_file
 
 from vqace.errors import InputError
 from vqace.policies.vqace import VQACETokenizer
-from vqace.policies.vqace.training import TrainConfig, latest_checkpoint, train, train_stage
+from vqace.demo import train_stage
+from vqace.policies.vqace.training import TrainConfig, latest_checkpoint, train
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "recipes"))
@@ -241,3 +242,42 @@ def test_lr_flags_reach_the_config(synthetic_dataset, tmp_path):
         TrainConfig.from_dict({"lr_step": 100})
     with pytest.raises(InputError, match="lr_gamma"):
         TrainConfig(lr_gamma=1.5)
+
+
+class _RunsCode:
+    """A pickled object that would create a file when unpickled."""
+
+    def __init__(self, marker: Path):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (Path.touch, (self.marker,))
+
+
+def test_resume_state_is_never_unpickled(table, tmp_path):
+    """The state file is read with weights_only=True: plain tensors load, a pickled object is refused unrun."""
+    from vqace.policies.vqace.training import STATE_FILE, load_resume_state
+
+    common = dict(dataset=table.source, preset="tiny", steps=8, checkpoint_every=4, eval_every=8, seed=2)
+    train(TrainConfig(output_dir=str(tmp_path), **common), table=table, stop_after=5)
+    ckpt = latest_checkpoint(tmp_path)
+    state = load_resume_state(ckpt)  # RNG states as tensors and plain values
+    assert isinstance(state["ranks"][0]["rng"]["python"]["state"], torch.Tensor)
+    marker = tmp_path / "code_ran"
+    torch.save({**state, "extra": _RunsCode(marker)}, ckpt / STATE_FILE)
+    with pytest.raises(InputError, match="refused"):
+        train(TrainConfig(output_dir=str(tmp_path), resume=True, **common), table=table)
+    assert not marker.exists()
+    # a checkpoint of an older vqace (no epoch length: the lr was stepped per optimiser step) is refused by name
+    torch.save({k: v for k, v in state.items() if k != "epoch_steps"}, ckpt / STATE_FILE)
+    with pytest.raises(InputError, match="older vqace"):
+        train(TrainConfig(output_dir=str(tmp_path), resume=True, **common), table=table)
+
+
+def test_resume_refuses_a_changed_model_or_epoch(table, tmp_path):
+    common = dict(dataset=table.source, preset="tiny", steps=8, checkpoint_every=4, eval_every=8, seed=2)
+    train(TrainConfig(output_dir=str(tmp_path), **common), table=table, stop_after=5)
+    with pytest.raises(InputError, match="'codebook_size'"):
+        train(TrainConfig(output_dir=str(tmp_path), resume=True, model={"codebook_size": 8}, **common), table=table)
+    with pytest.raises(InputError, match="an epoch was"):
+        train(TrainConfig(output_dir=str(tmp_path), resume=True, **{**common, "batch_size": 7}), table=table)

@@ -14,11 +14,14 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Callable, Sequence
 
 from vqace.cli import main_wrapper
 
 DEMO_ROOT = Path("outputs/demo")
+#: The demo's dataset: the default dataset of the tokenizer recipes (``recipes/train_tokenizer.py`` makes it if
+#: missing, with :func:`convert_stage`).
+DEFAULT_DATASET = "outputs/demo/dataset"
 N_RECORDINGS = 8
 SECONDS = 30.0
 RECORDING_FPS = 60.0
@@ -59,6 +62,27 @@ def convert_stage(
     return dataset
 
 
+def train_stage(dataset_root: str | Path, out_dir: str | Path, *,
+                progress: Callable[[int, dict], None] | None = None, **overrides: Any) -> dict[str, Any]:  # fmt: skip
+    """The demo's training stage: the small preset on ``dataset_root``; returns the run's summary.
+
+    Args:
+        dataset_root: LeRobot dataset written by the conversion stage.
+        out_dir: run folder (the model lands in ``out_dir/model``).
+        progress: called after every step with (step, train metrics), e.g. to drive a tqdm bar.
+        **overrides: :class:`~vqace.policies.vqace.training.TrainConfig` fields (e.g. ``steps=300``).
+
+    Returns:
+        {"val_l1", "hold_l1", "val_max_err", "perplexity", "usage", "distinct_sequences", "steps", "seconds",
+        "data_frac", "split", "model_dir"}: validation L1 of the tokenizer next to the "hold q_t" baseline (predict
+        no motion).
+    """
+    from vqace.policies.vqace.training import TrainConfig, train
+
+    cfg = TrainConfig(**{"dataset": str(dataset_root), "output_dir": str(out_dir), "preset": "small", **overrides})
+    return train(cfg, progress=progress).summary()
+
+
 def tokenizer_stage(dataset: str | Path, out_root: str | Path = DEMO_ROOT, **overrides) -> dict:
     """Stage 2: train the small tokenizer preset on ``dataset`` into ``<out_root>/tokenizer``; returns its summary.
 
@@ -69,7 +93,7 @@ def tokenizer_stage(dataset: str | Path, out_root: str | Path = DEMO_ROOT, **ove
     """
     from tqdm.auto import tqdm
 
-    from vqace.policies.vqace.training import PRESETS, train_stage
+    from vqace.policies.vqace.training import PRESETS
 
     out_dir = Path(out_root) / "tokenizer"
     if out_dir.exists():  # a fresh run each time (the training recipe would otherwise refuse or resume)

@@ -223,6 +223,14 @@ class VQACEConfig:
         return cls(**base)
 
     @classmethod
+    def tiny(cls, **overrides: Any) -> VQACEConfig:
+        """The smallest useful model, for tests: 1 layer, d_model 16, latent dim 4."""
+        base: dict[str, Any] = dict(n_layers=1, n_heads=2, d_model=16, dim_feedforward=32, dropout=0.0,
+                                    latent_dim=4, dead_code_steps=16)
+        base.update(overrides)
+        return cls(**base)
+
+    @classmethod
     def vae(cls, **overrides: Any) -> VQACEConfig:
         """The paper's continuous ablation (section 4.D): 5 latent tokens of dim 6, KL loss instead of VQ."""
         base: dict[str, Any] = dict(quantizer="vae", latent_dim=6)

@@ -240,3 +240,77 @@ def test_pinky_flexion_at_one_joint_bends_the_matching_robot_joint(joint):
     if joint == 0:  # without the split term: the old defect, most of the bend at the PIP
         old = Retargeter(angle_weight=0.0).retarget(kp).q
         assert old[-1, J.JOINT_NAMES.index("pinky_pp2mp")] > 0.3
+
+
+# ------------------------------------------------------------------------ 4. motion the hand cannot follow: a warning
+def _spread_sweep(frames: int = 150) -> np.ndarray:
+    """(frames, 21, 3): the open hand spreading its fingers wide and back (abduction, which the robot hand has no
+    joint for), the four fingers bent 20 degrees backwards at the MCP, as a splayed hand is."""
+    from vqace.data.recording import hand_frames
+    from vqace.data.retarget import Retargeter
+
+    hand = _open_hand()
+    frame = hand_frames(hand[None])[0]
+    towards_palm = Retargeter()._flex_sign * frame[:, 2]
+    spread = 0.5 + 0.5 * np.sin(np.linspace(0, 4 * np.pi, frames))
+    kp = np.repeat(hand[None], frames, axis=0)
+    for base, degrees in ((1, 40), (5, 45), (9, 15), (13, -40), (17, -60)):
+        kp[:, base + 1 : base + 4] = _rotate(hand[base + 1 : base + 4], frame[:, 2], np.deg2rad(degrees) * spread,
+                                             hand[base])  # fmt: skip
+        if base == 1:
+            continue
+        for sign in (1.0, -1.0):  # backwards: the sense that moves the tip away from the palm
+            back = np.stack([_rotate(kp[t, base + 1 : base + 4], sign * frame[:, 0], np.deg2rad([20.0]), hand[base])[0]
+                             for t in range(frames)])  # fmt: skip
+            if (back[0, -1] - kp[0, base + 3]) @ towards_palm < 0:
+                kp[:, base + 1 : base + 4] = back
+                break
+    return kp
+
+
+def test_motion_the_hand_cannot_follow_is_warned_about(tmp_path, caplog):
+    """A finger-spreading sweep converts (it is valid input) but with a warning naming the error and the joints
+    that sit at a limit most of the time, in the summary and the log; ordinary motion gets none."""
+    from vqace.data.retarget import Retargeter
+
+    rt = Retargeter()
+    kp = _spread_sweep()
+    rec = Recording(source=tmp_path / "spread.npz", times=np.arange(len(kp)) / FPS, keypoints=kp)
+    with caplog.at_level("WARNING", logger="vqace.data.convert"):
+        ep = C.convert_recording(rec, C.ConvertOptions(fps=FPS), lambda: rt)
+    (warning,) = ep.info["warnings"]
+    assert f"mean keyvector error {ep.info['retarget_err_mean_mm']:.1f} mm" in warning
+    assert ep.info["retarget_err_mean_mm"] > 30
+    named = re.findall(r"(\w+) \((\d+) %\)", warning)
+    assert len(named) >= 6 and all(int(pct) > 50 for _, pct in named), warning
+    assert "spread.npz" in caplog.text and "cannot follow" in caplog.text
+    summary = C.ConvertSummary(out=tmp_path / "ds", repo_id="local/ds", fps=FPS, episodes=[ep])
+    assert any(line.startswith("    warning: the hand cannot follow") for line in summary.lines())
+
+    ordinary = _synthetic_keypoints(4.0, 60.0, seed=2)
+    assert "warnings" not in C.convert_recording(ordinary, C.ConvertOptions(fps=FPS), lambda: rt).info
+
+
+# ------------------------------------------------------------------------------ 5. per-finger fidelity in the summary
+def test_flexion_fidelity_per_finger_in_the_summary(tmp_path):
+    """Pearson r of the human's and the robot's summed flexion, per finger: in each episode's record and the
+    summary; fingers whose human flexion varies by less than 1 degree are left out (None, "n/a")."""
+    from vqace.data.retarget import Retargeter, flexion_correlations, human_flexion, robot_flexion
+    from vqace.hand import joints as J
+
+    kp = _finger_sweep(_open_hand(), 17, 0, 75.0)
+    rec = Recording(source=tmp_path / "pinky.npz", times=np.arange(len(kp)) / FPS, keypoints=kp)
+    ep = C.convert_recording(rec, C.ConvertOptions(fps=FPS), lambda: Retargeter())
+    corr = ep.info["flexion_corr"]
+    assert list(corr) == list(J.FINGERS)
+    assert corr["pinky"] > 0.95 and all(corr[f] is None for f in J.FINGERS[:4]), corr
+    # by hand: the robot's pinky flexion is twice the sum of its two commands (rolling joints)
+    human = human_flexion(ep.keypoints)[:, 4]
+    robot = 2 * (ep.q[:, J.JOINT_NAMES.index("root2pinky_pp")] + ep.q[:, J.JOINT_NAMES.index("pinky_pp2mp")])
+    assert corr["pinky"] == pytest.approx(float(np.corrcoef(human, robot)[0, 1]), abs=1e-5)
+    np.testing.assert_allclose(robot_flexion(ep.q)[:, 4], robot, atol=1e-6)
+    summary = C.ConvertSummary(out=tmp_path / "ds", repo_id="local/ds", fps=FPS, episodes=[ep])
+    assert summary.flexion_corr() == pytest.approx(flexion_correlations(human_flexion(ep.keypoints),
+                                                                        robot_flexion(ep.q)))  # fmt: skip
+    line = next(x for x in summary.lines() if x.startswith("  flexion fidelity"))
+    assert f"pinky {corr['pinky']:.2f}" in line and "thumb n/a" in line

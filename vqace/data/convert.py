@@ -135,6 +135,24 @@ class ConvertSummary:
         mean = float(np.concatenate([e.per_frame_err_mm for e in done]).mean())
         return mean, max(float(e.info["retarget_err_max_mm"]) for e in done)
 
+    def flexion_corr(self) -> dict[str, float | None] | None:
+        """Retargeting fidelity per finger over all retargeted frames, or None when nothing was retargeted.
+
+        Returns:
+            ``{finger: r}``: Pearson r between the human's summed flexion (bend angles at the finger's joints, from
+            the keypoints) and the robot's (its actuated joints' total bend), frames of all episodes together;
+            None for a finger whose human flexion varies by less than 1 degree
+            (:func:`vqace.data.retarget.flexion_correlations`).
+        """
+        from vqace.data import retarget as R
+
+        done = [e for e in self.episodes if e.per_frame_err_mm is not None and e.keypoints is not None]
+        if not done:
+            return None
+        human = np.concatenate([R.human_flexion(e.keypoints) for e in done])
+        robot = np.concatenate([R.robot_flexion(e.q) for e in done])
+        return R.flexion_correlations(human, robot)
+
     def lines(self) -> list[str]:
         """The closing summary, a few lines of text."""
         n = len(self.episodes)
@@ -147,6 +165,11 @@ class ConvertSummary:
             k = sum(e.per_frame_err_mm is not None for e in self.episodes)
             out.append(f"  retarget error (keyvector): mean {err[0]:.1f} mm, max {err[1]:.1f} mm over {k} retargeted "
                        f"episode(s)")
+            corr = self.flexion_corr() or {}
+            shown_r = ", ".join(f"{f} {'n/a' if r is None else f'{r:.2f}'}" for f, r in corr.items())
+            out.append(f"  flexion fidelity (Pearson r, human vs robot summed flexion per finger): {shown_r}"
+                       + (" (n/a: the human finger's flexion varies by less than 1 degree)" if None in corr.values()
+                          else ""))  # fmt: skip
         shown = self.episodes if len(self.episodes) <= MAX_SUMMARY_EPISODES else self.episodes[:MAX_SUMMARY_EPISODES]
         for e in shown:
             desc = f"  {e.source.name}: {e.q.shape[0]} frames ({e.rows} input frames), task {e.task!r}"
@@ -157,6 +180,7 @@ class ConvertSummary:
                 desc += ", joint states (no retargeting)"
             out.append(desc)
             out.extend(f"    note: {note}" for note in e.info.get("notes", []))
+            out.extend(f"    warning: {w}" for w in e.info.get("warnings", []))
         if len(shown) < len(self.episodes):
             out.append(f"  ... and {len(self.episodes) - len(shown)} more episodes (all listed in "
                        f"{self.out / 'meta' / 'vqace.json'})")
@@ -279,15 +303,24 @@ def convert_recording(rec: Recording, opts: ConvertOptions, retargeter_factory: 
     task = opts.task or rec.source.stem
     info: dict[str, Any] = {"hand": rec.hand, "convention": rec.convention, "notes": list(rec.notes)}
     if rec.keypoints is not None:
+        from vqace.data import retarget as R
+
         kp = _resample(rec, rec.keypoints, opts.fps, info["notes"])  # (T', 21, 3): positions, never angles
-        result = retargeter_factory().retarget(kp)
+        retargeter = retargeter_factory()
+        result = retargeter.retarget(kp)
         q = np.asarray(result.q)
         per_frame = np.asarray(result.per_frame_err_mm, dtype=np.float64)
         info.update(
             retarget_scale=float(result.scale),
             retarget_err_mean_mm=float(result.err_mean_mm),
             retarget_err_max_mm=float(result.err_max_mm),
+            flexion_corr=R.flexion_correlations(R.human_flexion(kp), R.robot_flexion(q)),
         )
+        warning = R.follow_warning(q, getattr(retargeter, "low", J.CTRL_LOW), getattr(retargeter, "high", J.CTRL_HIGH),
+                                   float(result.err_mean_mm))  # fmt: skip
+        if warning is not None:
+            log.warning("%s: %s", rec.source, warning)
+            info["warnings"] = [warning]
     elif rec.joints is not None:
         if opts.keypoints:
             raise InputError(f"{rec.source}: holds joint states, not keypoints; drop --keypoints to convert it")

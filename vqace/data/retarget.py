@@ -852,6 +852,36 @@ def joints_at_limit(q: np.ndarray, low: np.ndarray, high: np.ndarray, tol: float
     return np.mean((q <= np.asarray(low) + tol) | (q >= np.asarray(high) - tol), axis=0)
 
 
+#: A retargeted recording whose mean keyvector error exceeds this (mm) gets a warning: the hand did not follow.
+#: The 12 real Leap Motion clips give 14-27 mm; a sweep of finger spreading (which the hand has no joint for) 33.
+WARN_ERROR_MM = 25.0
+#: ... as does one with at least this many joints at a limit most of the time and an error above WARN_LIMITS_ERROR_MM.
+WARN_LIMIT_JOINTS = 6
+WARN_LIMITS_ERROR_MM = 15.0
+
+
+def follow_warning(q: np.ndarray, low: np.ndarray, high: np.ndarray, err_mean_mm: float) -> str | None:
+    """A warning when retargeting could not follow the motion, or None.
+
+    It fires when the mean keyvector error exceeds :data:`WARN_ERROR_MM`, or when at least
+    :data:`WARN_LIMIT_JOINTS` joints sit at a limit in most frames and the error exceeds
+    :data:`WARN_LIMITS_ERROR_MM` (an open hand sits at the flexion limits with a small error: no warning), and names
+    the joints at a limit in most frames.
+
+    Args:
+        q: (T, 11) retargeted joints; low, high: (11,) their limits; err_mean_mm: the mean keyvector error.
+    """
+    frac = joints_at_limit(q, low, high)
+    stuck = [i for i in np.argsort(-frac, kind="stable") if frac[i] > 0.5]
+    if not (err_mean_mm > WARN_ERROR_MM or (len(stuck) >= WARN_LIMIT_JOINTS and err_mean_mm > WARN_LIMITS_ERROR_MM)):
+        return None
+    where = (", ".join(f"{J.JOINT_NAMES[i]} ({100 * frac[i]:.0f} %)" for i in stuck) if stuck
+             else "none of the joints")  # fmt: skip
+    return (f"the hand cannot follow this motion well (mean keyvector error {err_mean_mm:.1f} mm); at a limit in most "
+            f"frames: {where}. Motion outside the hand's joints (e.g. spreading the fingers, which it has no joint "
+            f"for) or a mis-detected skeleton or units?")
+
+
 # ---------------------------------------------------------------------------------------------- benchmark
 def _blas_set_threads(n: int) -> list[tuple[object, int]]:
     """Set the thread count of every loaded OpenBLAS (numpy's and scipy's) to n; returns what to restore."""

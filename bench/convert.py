@@ -9,6 +9,12 @@
   resample, retarget, write to a temporary folder, rename), output frames per wall-clock second.
 * ``hand_speed_ratio``: the project's hand vs the real Faive P0 model, physics steps/s, from ``bench/hand.py``
   (``--hand-seconds`` simulated seconds per model).
+* ``flexion_corr_thumb`` .. ``flexion_corr_pinky``: retargeting fidelity per finger on the 12 real Leap Motion clips
+  in ``../shared/data/glove/leapmotion_jaanga`` (:func:`flexion_fidelity`): Pearson r between the human's and the
+  robot's summed flexion of the finger; null where the human's varies by less than 1 degree or the clips are absent.
+
+``--retarget-speed`` instead prints only :func:`retarget_speed` (the retargeter on 10 minutes of synthetic 50 fps
+keypoints, one BLAS thread: frames/s wall clock and CPU).
 
 Each stage is timed ``--repeats`` times (best kept), with one BLAS thread unless ``OPENBLAS_NUM_THREADS`` is set;
 the machine is shared, so ratios within one run are what to compare, and ``cpu_seconds`` shows how much of each
@@ -71,6 +77,106 @@ def _hand_measure(seconds: float) -> dict:
     return mod.measure(seconds=seconds)
 
 
+def blas_set_threads(n: int) -> list[tuple[object, int]]:
+    """Set the thread count of every loaded OpenBLAS (numpy's and scipy's) to n; returns what to restore."""
+    import ctypes
+
+    restore = []
+    try:
+        maps = open("/proc/self/maps").read().split("\n")
+    except OSError:
+        return restore
+    paths = [line.split()[-1] for line in maps if "openblas" in line.lower()]
+    libs = sorted({p for p in paths if p.startswith("/")})
+    for path in libs:
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for get, set_ in (("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
+                          ("scipy_openblas_get_num_threads", "scipy_openblas_set_num_threads"),
+                          ("openblas_get_num_threads", "openblas_set_num_threads")):  # fmt: skip
+            if hasattr(lib, get) and hasattr(lib, set_):
+                old = int(getattr(lib, get)())
+                getattr(lib, set_)(ctypes.c_int(n))
+                restore.append((getattr(lib, set_), old))
+                break
+    return restore
+
+
+def retarget_speed(num_frames: int = 30000, repeats: int = 3, model=None) -> dict:
+    """Retargeting speed on one thread, on synthetic human-like keypoints at 50 fps (:mod:`vqace.data.synthetic`).
+
+    BLAS is limited to one thread for the measurement (the solver is single-threaded numpy otherwise). Prints
+    nothing.
+
+    Returns:
+        dict with ``frames_per_s`` (best of ``repeats``, wall clock), ``cpu_frames_per_s`` (process CPU time of the
+        same run), ``num_frames``, ``iterations``, ``err_mean_mm``, ``blas_threads_limited``.
+    """
+    import ctypes
+
+    from vqace.data.bvh import recording_from_bvh
+    from vqace.data.synthetic import synthetic_bvh
+
+    fps = 50.0
+    rec = recording_from_bvh(synthetic_bvh(seconds=num_frames / fps, fps=fps, seed=0), "synthetic.bvh")
+    kp = rec.keypoints[:num_frames]
+    rt = Retargeter(model)
+    rt.retarget(kp[: min(200, len(kp))])  # build the initialisation grids outside the timing
+    restore = blas_set_threads(1)
+    try:
+        best_wall, best_cpu, res = np.inf, np.inf, None
+        for _ in range(repeats):
+            w0, c0 = time.perf_counter(), time.process_time()
+            res = rt.retarget(kp)
+            best_wall = min(best_wall, time.perf_counter() - w0)
+            best_cpu = min(best_cpu, time.process_time() - c0)
+    finally:
+        for set_, old in restore:
+            set_(ctypes.c_int(old))
+    return {
+        "frames_per_s": kp.shape[0] / best_wall,
+        "cpu_frames_per_s": kp.shape[0] / best_cpu,
+        "num_frames": int(kp.shape[0]),
+        "iterations": int(res.iterations),
+        "err_mean_mm": float(res.err_mean_mm),
+        "blas_threads_limited": bool(restore),
+    }
+
+
+#: The real clips the per-finger fidelity figures come from (../shared beside the checkout; SOURCES.md there).
+JAANGA = Path(os.environ.get("VQACE_SHARED", REPO.parent / "shared")) / "data" / "glove" / "leapmotion_jaanga"
+
+
+def flexion_fidelity(folder: Path = JAANGA) -> dict:
+    """Per-finger retargeting fidelity on real recordings: ``flexion_corr_<finger>``.
+
+    Every ``.bvh`` in ``folder`` (the 12 jaanga Leap Motion clips) goes through the converter's path (read,
+    resample to 50 fps, retarget); the Pearson r between the human's summed flexion of a finger (bend angles at its
+    joints, from the keypoints) and the robot's (its actuated joints' total bend) is taken over the frames of all
+    clips together. None for a finger whose human flexion varies by less than 1 degree, or when the folder is
+    absent (then ``flexion_missing`` says where it was looked for).
+    """
+    from vqace.data.convert import convert_recording
+    from vqace.data.retarget import flexion_correlations, human_flexion, robot_flexion
+    from vqace.hand import joints as J
+
+    files = sorted(folder.glob("*.bvh")) if folder.is_dir() else []
+    if not files:
+        return {**{f"flexion_corr_{f}": None for f in J.FINGERS}, "flexion_missing": str(folder)}
+    rt = Retargeter()
+    human, robot, err = [], [], []
+    for path in files:
+        ep = convert_recording(read_bvh(path), ConvertOptions(fps=FPS), lambda: rt)
+        human.append(human_flexion(ep.keypoints))
+        robot.append(robot_flexion(ep.q))
+        err.append(ep.info["retarget_err_mean_mm"])
+    corr = flexion_correlations(np.concatenate(human), np.concatenate(robot))
+    return {**{f"flexion_corr_{f}": r for f, r in corr.items()}, "flexion_clips": len(files),
+            "flexion_clips_err_mean_mm": float(np.mean(err))}
+
+
 def measure(minutes: float = 10.0, repeats: int = 1, hand_seconds: float = 20.0) -> dict:
     """Run the benchmark; returns the figures of the module docstring plus sizes and seconds per stage."""
     import datasets
@@ -119,6 +225,7 @@ def measure(minutes: float = 10.0, repeats: int = 1, hand_seconds: float = 20.0)
     out["p0_steps_per_s"] = hand.get("p0_steps_per_s")
     if hand.get("p0_missing"):
         out["p0_missing"] = hand["p0_missing"]
+    out.update(flexion_fidelity())
     assert np.isfinite(out["end_to_end_frames_per_s"])
     return out
 
@@ -128,8 +235,10 @@ def main() -> None:
     p.add_argument("--minutes", type=float, default=10.0, help="length of the synthetic recording")
     p.add_argument("--repeats", type=int, default=1, help="time each stage this many times, keep the best")
     p.add_argument("--hand-seconds", type=float, default=20.0, help="simulated seconds per model in bench/hand.py")
+    p.add_argument("--retarget-speed", action="store_true",
+                   help="only time the retargeter on 10 minutes of synthetic 50 fps keypoints (retarget_speed)")
     args = p.parse_args()
-    figures = measure(args.minutes, args.repeats, args.hand_seconds)
+    figures = retarget_speed() if args.retarget_speed else measure(args.minutes, args.repeats, args.hand_seconds)
     def rounded(v):
         if isinstance(v, dict):
             return {k: rounded(x) for k, x in v.items()}

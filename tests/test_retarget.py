@@ -383,12 +383,45 @@ def test_p0_and_own_model_retarget_alike(glove_dir, own_model, p0_model):
     assert np.abs(a.q - b.q).mean() < 0.02
 
 
-def test_benchmark_reports_single_thread_speed():
-    from vqace.data.retarget import benchmark
+def _bench_convert():
+    """bench/convert.py as a module (bench/ is not a package)."""
+    import importlib.util
+    from pathlib import Path
 
-    out = benchmark(num_frames=500, repeats=1)
+    spec = importlib.util.spec_from_file_location("vqace_bench_convert", Path(__file__).parents[1] / "bench" / "convert.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_benchmark_reports_single_thread_speed():
+    out = _bench_convert().retarget_speed(num_frames=500, repeats=1)
     assert out["num_frames"] == 500 and out["frames_per_s"] > 0 and out["cpu_frames_per_s"] > 0
     assert set(out) >= {"frames_per_s", "cpu_frames_per_s", "iterations", "err_mean_mm", "blas_threads_limited"}
+
+
+def test_benchmark_flexion_fidelity(glove_dir, tmp_path):
+    """bench/convert.py's per-finger fidelity: one r per finger over the clips' frames together, as the converter
+    computes it; nulls (and where it looked) without the clips."""
+    from vqace.data.convert import ConvertOptions, convert_recording
+    from vqace.data.bvh import read_bvh
+    from vqace.data.retarget import flexion_correlations, human_flexion, robot_flexion
+
+    bench = _bench_convert()
+    (tmp_path / "clips").mkdir()
+    for name in ("clenching", "thumbelina"):
+        (tmp_path / "clips" / f"{name}.bvh").symlink_to(glove_dir / "leapmotion_jaanga" / f"{name}.bvh")
+    out = bench.flexion_fidelity(tmp_path / "clips")
+    rt = Retargeter()
+    eps = [convert_recording(read_bvh(p), ConvertOptions(), lambda: rt) for p in sorted((tmp_path / "clips").iterdir())]
+    ref = flexion_correlations(np.concatenate([human_flexion(e.keypoints) for e in eps]),
+                               np.concatenate([robot_flexion(e.q) for e in eps]))  # fmt: skip
+    assert out["flexion_clips"] == 2
+    for finger in J.FINGERS:
+        assert out[f"flexion_corr_{finger}"] == pytest.approx(ref[finger], abs=1e-9)
+        assert -1 <= out[f"flexion_corr_{finger}"] <= 1
+    missing = bench.flexion_fidelity(tmp_path / "absent")
+    assert all(missing[f"flexion_corr_{f}"] is None for f in J.FINGERS) and "absent" in missing["flexion_missing"]
 
 
 def test_min_marginal_path_is_the_viterbi_path():

@@ -42,9 +42,7 @@ sets, which include the current trajectory, so neither can make it worse.
 
 from __future__ import annotations
 
-import ctypes
 import logging
-import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -880,68 +878,3 @@ def follow_warning(q: np.ndarray, low: np.ndarray, high: np.ndarray, err_mean_mm
     return (f"the hand cannot follow this motion well (mean keyvector error {err_mean_mm:.1f} mm); at a limit in most "
             f"frames: {where}. Motion outside the hand's joints (e.g. spreading the fingers, which it has no joint "
             f"for) or a mis-detected skeleton or units?")
-
-
-# ---------------------------------------------------------------------------------------------- benchmark
-def _blas_set_threads(n: int) -> list[tuple[object, int]]:
-    """Set the thread count of every loaded OpenBLAS (numpy's and scipy's) to n; returns what to restore."""
-    restore = []
-    try:
-        maps = open("/proc/self/maps").read().split("\n")
-    except OSError:
-        return restore
-    paths = [line.split()[-1] for line in maps if "openblas" in line.lower()]
-    libs = sorted({p for p in paths if p.startswith("/")})
-    for path in libs:
-        try:
-            lib = ctypes.CDLL(path)
-        except OSError:
-            continue
-        for get, set_ in (("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
-                          ("scipy_openblas_get_num_threads", "scipy_openblas_set_num_threads"),
-                          ("openblas_get_num_threads", "openblas_set_num_threads")):  # fmt: skip
-            if hasattr(lib, get) and hasattr(lib, set_):
-                old = int(getattr(lib, get)())
-                getattr(lib, set_)(ctypes.c_int(n))
-                restore.append((getattr(lib, set_), old))
-                break
-    return restore
-
-
-def benchmark(num_frames: int = 30000, repeats: int = 3, model: mujoco.MjModel | None = None) -> dict:
-    """Retargeting speed on one thread, on synthetic human-like keypoints at 50 fps (:mod:`vqace.data.synthetic`).
-
-    BLAS is limited to one thread for the measurement (the solver is single-threaded numpy otherwise). Prints
-    nothing.
-
-    Returns:
-        dict with ``frames_per_s`` (best of ``repeats``, wall clock), ``cpu_frames_per_s`` (process CPU time of the
-        same run), ``num_frames``, ``iterations``, ``err_mean_mm``, ``blas_threads_limited``.
-    """
-    from vqace.data.bvh import recording_from_bvh
-    from vqace.data.synthetic import synthetic_bvh
-
-    fps = 50.0
-    rec = recording_from_bvh(synthetic_bvh(seconds=num_frames / fps, fps=fps, seed=0), "synthetic.bvh")
-    kp = rec.keypoints[:num_frames]
-    rt = Retargeter(model)
-    rt.retarget(kp[: min(200, len(kp))])  # build the initialisation grids outside the timing
-    restore = _blas_set_threads(1)
-    try:
-        best_wall, best_cpu, res = np.inf, np.inf, None
-        for _ in range(repeats):
-            w0, c0 = time.perf_counter(), time.process_time()
-            res = rt.retarget(kp)
-            best_wall = min(best_wall, time.perf_counter() - w0)
-            best_cpu = min(best_cpu, time.process_time() - c0)
-    finally:
-        for set_, old in restore:
-            set_(ctypes.c_int(old))
-    return {
-        "frames_per_s": kp.shape[0] / best_wall,
-        "cpu_frames_per_s": kp.shape[0] / best_cpu,
-        "num_frames": int(kp.shape[0]),
-        "iterations": int(res.iterations),
-        "err_mean_mm": float(res.err_mean_mm),
-        "blas_threads_limited": bool(restore),
-    }

@@ -93,3 +93,48 @@ def test_contact_poses_bring_the_thumb_to_the_index_tip():
         data.motion = m
         kp = recording_from_bvh(data, "pose.bvh", allow_static=True).keypoints[0]
         assert np.linalg.norm(kp[4] - kp[8]) < 0.01, name
+
+
+def test_motion_stats_of_a_sinusoid():
+    """q = A sin(2 pi f t): mean |dq/dt| = 4 A f, mean |q(t + 1 s) - q(t)| = (4 A / pi) |sin(pi f)|."""
+    fps, A, f = 500.0, 0.3, 0.5
+    t = np.arange(int(41 * fps)) / fps  # whole periods of |cos| for both statistics
+    q = np.stack([A * np.sin(2 * np.pi * f * t), np.zeros_like(t)], axis=1)  # a moving and a still joint
+    s = synthetic.motion_stats(q, fps)
+    assert s["speed"] == pytest.approx(4 * A * f / 2, rel=2e-3)  # averaged with the still joint
+    assert s["disp_1s"] == pytest.approx(4 * A / np.pi * abs(np.sin(np.pi * f)) / 2, rel=2e-3)
+    pooled = synthetic.pooled_motion_stats([q[:10000], q[10000:]], fps)  # no pair crosses the cut
+    assert pooled["episodes"] == 2 and pooled["speed"] == pytest.approx(s["speed"], rel=1e-3)
+    with pytest.raises(ValueError, match="shape"):
+        synthetic.motion_stats(q[:1], fps)
+
+
+def _converted_stats(folder, n: int) -> dict:
+    from vqace.data.convert import ConvertOptions, convert
+    from vqace.policies.vqace.data import load_frames
+
+    paths = [write_synthetic_bvh(folder / f"s{i}.bvh", seconds=30, seed=i) for i in range(n)]
+    convert(paths, folder / "ds", ConvertOptions(fps=50))
+    table = load_frames(folder / "ds")
+    q = table.state.double().numpy()
+    return synthetic.pooled_motion_stats([q[table.ep_from[e] : table.ep_to[e]] for e in table.episodes], table.fps)
+
+
+def test_converted_motion_is_calibrated_to_real_manipulation(tmp_path):
+    """After conversion (Faive hand, 50 Hz, actuator space): about 0.10 rad over 1 s and 0.34 rad/s, as measured on
+    real manipulation mocap (the generator before 2026-12-17: 0.230 rad, 0.32 rad/s)."""
+    s = _converted_stats(tmp_path, 2)
+    assert 0.07 < s["disp_1s"] < 0.15 and 0.26 < s["speed"] < 0.44, s
+    # the old timing (grasp changes every 0.6-2 s, no adjustments, 1 deg tremor) moves about twice as far
+    old = synthetic.MotionTiming(grasp_s=(0.15, 0.9), adjust_std=0.0, tremor_deg=1.0)
+    t = np.arange(3000) / 50
+    far = [synthetic.motion_stats(np.radians(synthetic.hand_pose_trajectory(t, np.random.default_rng(i), tm)[0]), 50)
+           for i in range(2) for tm in (old, None)]  # fmt: skip
+    assert far[0]["disp_1s"] > 1.6 * far[1]["disp_1s"] and far[2]["disp_1s"] > 1.6 * far[3]["disp_1s"]
+
+
+@pytest.mark.slow
+def test_demo_sized_motion_statistics(tmp_path):
+    """The demo's 8 recordings of 30 s: within 20 % of the real manipulation figures (0.10 rad, 0.34 rad/s)."""
+    s = _converted_stats(tmp_path, 8)
+    assert 0.08 < s["disp_1s"] < 0.12 and 0.27 < s["speed"] < 0.41, s

@@ -21,6 +21,7 @@ one glove); ``"both"`` animates both hands independently. Deterministic for a se
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -199,32 +200,82 @@ def _smooth_noise(rng: np.random.Generator, t: np.ndarray, amp: float, f_lo: flo
     return amp * (np.sin(2 * np.pi * f[None] * t[:, None] + ph[None]) @ a) / a.sum()
 
 
-def hand_pose_trajectory(t: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, list[str]]:
+@dataclass(frozen=True)
+class MotionTiming:
+    """Timing and amplitudes of the finger motion (seconds, degrees); the defaults are the calibrated ones.
+
+    A recording is a sequence of grasps: a minimum-jerk transition to a new pose of :data:`POSES` (``transition_s``;
+    the pose perturbed along :data:`SYNERGIES` by ``pose_std`` times their spreads), then ``grasp_s`` seconds at
+    that grasp, during which the fingers make small re-grasping adjustments (a minimum-jerk step of ``adjust_s`` to
+    the grasp perturbed by ``adjust_std`` times the synergy spreads, then a pause of ``adjust_gap_s``), plus a
+    4-9 Hz jitter of about ``tremor_deg`` (tremor, and the tracking noise a real capture has). Ranges are
+    (low, high) of uniform draws.
+
+    Calibration (docs/data.md, "Synthetic recordings"): after conversion (retargeted to the Faive hand, 50 Hz,
+    actuator space) 8 recordings of 30 s give mean |q(t + 1 s) - q(t)| about 0.10 rad and mean joint speed about
+    0.34 rad/s (:func:`motion_stats`), as measured on real two-hand manipulation mocap. Before 2026-12-17 the
+    generator changed grasp every 0.6-2 s without adjustments (``grasp_s=(0.15, 0.9)``, ``adjust_std=0``,
+    ``tremor_deg=1``): 0.230 rad and 0.32 rad/s, more than twice the real displacement.
+    """
+
+    transition_s: tuple[float, float] = (0.45, 1.1)
+    grasp_s: tuple[float, float] = (1.7, 4.3)
+    adjust_s: tuple[float, float] = (0.12, 0.3)
+    adjust_gap_s: tuple[float, float] = (0.0, 0.1)
+    adjust_std: float = 0.4
+    pose_std: float = 1.0
+    tremor_deg: float = 2.3
+
+
+#: The generator's timing: see :class:`MotionTiming` and docs/data.md ("Synthetic recordings") for the calibration.
+TIMING = MotionTiming()
+
+
+def hand_pose_trajectory(t: np.ndarray, rng: np.random.Generator,
+                         timing: MotionTiming | None = None) -> tuple[np.ndarray, list[str]]:  # fmt: skip
     """(T, 20) pose parameters (degrees, :data:`PARAMS` order) over times ``t``, and the visited pose names.
 
     Each finger moves to the next target by a minimum-jerk step whose start and duration are jittered per finger;
-    the trajectory is the start pose plus the sum of all steps, so overlapping steps stay smooth.
+    the trajectory is the start pose plus the sum of all steps, so overlapping steps stay smooth. Targets are the
+    grasps of :data:`POSES` (perturbed along :data:`SYNERGIES`) and, while a grasp is held, small adjustments
+    around it (``timing``, default :data:`TIMING`).
     """
+    tm = TIMING if timing is None else timing
     names = list(POSES)
     seq = ["relaxed"]
+    targets = [POSES["relaxed"]]
     starts, durs = [], []
     clock = rng.uniform(0.1, 0.6)
+
+    def perturbed(base: np.ndarray, scale: float) -> np.ndarray:
+        out = base.copy()
+        for vec, std in SYNERGIES:
+            out = out + rng.normal(0.0, std * scale) * vec
+        return np.clip(out + rng.normal(0.0, 2.0 * scale, out.shape), LIMITS[:, 0], LIMITS[:, 1])
+
     while clock < t[-1]:
         nxt = names[rng.integers(len(names))]
         while nxt == seq[-1]:
             nxt = names[rng.integers(len(names))]
         seq.append(nxt)
-        dur = rng.uniform(0.45, 1.1)
+        grasp = perturbed(POSES[nxt], tm.pose_std)  # this visit's version of the pose
+        dur = rng.uniform(*tm.transition_s)
         starts.append(clock)
         durs.append(dur)
-        clock += dur + rng.uniform(0.15, 0.9)  # hold
-    targets = np.stack([POSES[n] for n in seq])  # (K + 1, 20)
-    for vec, std in SYNERGIES:
-        targets[1:] += rng.normal(0.0, std, (len(seq) - 1, 1)) * vec
-    targets[1:] += rng.normal(0.0, 2.0, targets[1:].shape)  # individual variation
-    targets = np.clip(targets, LIMITS[:, 0], LIMITS[:, 1])
-    deltas = np.diff(targets, axis=0)  # (K, 20)
-    out = np.broadcast_to(targets[0], (t.shape[0], len(PARAMS))).copy()
+        targets.append(grasp)
+        clock += dur
+        leave = clock + rng.uniform(*tm.grasp_s)
+        clock += rng.uniform(*tm.adjust_gap_s) if tm.adjust_std > 0 else 0.0
+        while tm.adjust_std > 0 and clock < leave and clock < t[-1]:  # re-grasping adjustments around the grasp
+            dur = rng.uniform(*tm.adjust_s)
+            starts.append(clock)
+            durs.append(dur)
+            targets.append(perturbed(grasp, tm.adjust_std))
+            clock += dur + rng.uniform(*tm.adjust_gap_s)
+        clock = max(clock, leave)
+    targets_a = np.stack(targets)  # (K + 1, 20)
+    deltas = np.diff(targets_a, axis=0)  # (K, 20)
+    out = np.broadcast_to(targets_a[0], (t.shape[0], len(PARAMS))).copy()
     starts_a, durs_a = np.asarray(starts), np.asarray(durs)
     for group in FINGER_GROUPS:
         g = list(group)
@@ -236,9 +287,44 @@ def hand_pose_trajectory(t: np.ndarray, rng: np.random.Generator) -> tuple[np.nd
             out[i0:i1, g] += deltas[k, g] * min_jerk((t[i0:i1] - s0[k]) / d[k])[:, None]
             steps[i1] += deltas[k, g]
         out[:, g] += np.cumsum(steps, axis=0)[: t.shape[0]]
-    for i in range(len(PARAMS)):  # physiological tremor, about 1 deg
-        out[:, i] += _smooth_noise(rng, t, 1.0, 4.0, 9.0)
+    for i in range(len(PARAMS)):  # tremor and tracking jitter, about tm.tremor_deg
+        out[:, i] += _smooth_noise(rng, t, tm.tremor_deg, 4.0, 9.0)
     return out, seq
+
+
+def motion_stats(q: np.ndarray, fps: float, lag_s: float = 1.0) -> dict[str, float]:
+    """How far and how fast a joint trajectory moves: the two statistics the generator is calibrated to.
+
+    Args:
+        q: (T, J) joint angles (radians) of ONE episode, sampled at ``fps``.
+        fps: frame rate of ``q``.
+        lag_s: horizon of the displacement statistic, seconds (1 s: a tokenizer chunk).
+
+    Returns:
+        ``disp_1s``: mean over frames t and joints of |q(t + lag_s) - q(t)| (rad); ``speed``: mean over frames and
+        joints of |q(t + 1) - q(t)| * fps (rad/s); ``frames``: T (the weight of this episode when pooling;
+        ``disp_frames``: the number of t with t + lag inside the episode, 0 when the episode is shorter than the lag).
+    """
+    q = np.asarray(q, dtype=np.float64)
+    if q.ndim != 2 or q.shape[0] < 2:
+        raise ValueError(f"q: expected (T >= 2, J) joint angles, got shape {q.shape}")
+    lag = max(1, int(round(lag_s * fps)))
+    disp = np.abs(q[lag:] - q[:-lag]) if q.shape[0] > lag else np.zeros((0, q.shape[1]))
+    speed = np.abs(np.diff(q, axis=0)) * fps
+    return {"disp_1s": float(disp.mean()) if disp.size else float("nan"), "speed": float(speed.mean()),
+            "frames": int(q.shape[0]), "disp_frames": int(disp.shape[0])}  # fmt: skip
+
+
+def pooled_motion_stats(episodes: list[np.ndarray], fps: float, lag_s: float = 1.0) -> dict[str, float]:
+    """:func:`motion_stats` over several episodes, each frame pair counted once (no pair crosses an episode)."""
+    parts = [motion_stats(q, fps, lag_s) for q in episodes]
+    if not parts:
+        raise ValueError("episodes: no episode given")
+    n_disp = sum(p["disp_frames"] for p in parts)
+    n_speed = sum(p["frames"] - 1 for p in parts)
+    disp = sum(p["disp_1s"] * p["disp_frames"] for p in parts if p["disp_frames"]) / n_disp if n_disp else float("nan")
+    return {"disp_1s": float(disp), "speed": float(sum(p["speed"] * (p["frames"] - 1) for p in parts) / n_speed),
+            "episodes": len(parts), "frames": sum(p["frames"] for p in parts)}  # fmt: skip
 
 
 def _euler(r: Rotation) -> np.ndarray:

@@ -306,12 +306,13 @@ def test_convention_override_and_unknown(tmp_path):
 
 
 def test_no_convention_lists_joints_and_closest_match(tmp_path):
-    data = _renamed(small_hand(4, 12), {"rRing2": "rRingMiddle"})
+    data = _renamed(small_hand(4, 12), {"rRing2": "rR2"})  # no finger word: neither a convention nor anatomical
     with pytest.raises(BVHError) as exc:
         read_bvh(roundtrip(data, tmp_path))
     msg = str(exc.value)
     assert msg.startswith(str(tmp_path / "f.bvh") + ": no hand skeleton found")
-    assert "closest: leap right, missing rRing2" in msg and "rRingMiddle" in msg and "\n" not in msg
+    assert "closest: leap right, missing rRing2" in msg and "rR2" in msg and "\n" not in msg
+    assert msg.endswith("map the joints with --skeleton-map FILE.json (docs/data.md, 'Skeleton maps')")
 
 
 def _mirror_to_left(data: BVHData) -> BVHData:
@@ -486,8 +487,160 @@ def test_static_hand_error_points_to_the_moving_hand(tmp_path):
     assert read_bvh(f, hand="left").hand == "left"
 
 
-def test_keypoints_per_s_benchmark_runs():
-    from vqace.data.bvh import keypoints_per_s_benchmark
+# ---------------------------------------------------------------------------------------------------- text encodings
+@pytest.mark.parametrize("encoding", ["utf-16", "utf-16-be", "utf-8-sig"])
+def test_utf16_and_utf8_with_a_bom(tmp_path, encoding):
+    data = small_hand(5, 30)
+    ref = read_bvh(roundtrip(data, tmp_path, "ref.bvh"))
+    text = bvh_text(data, precision=10)
+    raw = ("\ufeff" + text).encode(encoding.replace("-sig", "")) if encoding != "utf-16" else text.encode("utf-16")
+    assert raw[:2] in (b"\xff\xfe", b"\xfe\xff") or raw[:3] == b"\xef\xbb\xbf"
+    (tmp_path / "enc.bvh").write_bytes(raw)
+    rec = read_bvh(tmp_path / "enc.bvh")
+    np.testing.assert_array_equal(rec.keypoints, ref.keypoints)
 
-    out = keypoints_per_s_benchmark(seconds=5.0, fps=60.0)
-    assert out["frames"] == 300 and out["parse_frames_per_s"] > 0 and out["file_mb"] > 0
+
+def test_utf16_without_a_bom_and_broken_utf16_say_what_they_are(tmp_path):
+    text = bvh_text(small_hand(3, 31))
+    (tmp_path / "nobom.bvh").write_bytes(text.encode("utf-16-le"))
+    with pytest.raises(BVHError, match=r"nobom.bvh: UTF-16 text without a byte-order mark; save it as UTF-8"):
+        read_bvh(tmp_path / "nobom.bvh")
+    (tmp_path / "odd.bvh").write_bytes(b"\xff\xfe" + text.encode("utf-16-le")[:-1] + b"\x00\xd8")
+    with pytest.raises(BVHError, match=r"odd.bvh: starts with a UTF-16 byte-order mark but is not valid UTF-16"):
+        read_bvh(tmp_path / "odd.bvh")
+    with pytest.raises(BVHError, match=r"binary data \(NUL bytes\)"):
+        read_bvh(BAD_INPUTS / "garbage.bvh")
+
+
+# ------------------------------------------------------------------------ other skeleton naming, and skeleton maps
+_FINGER_WORD = {"Thumb": "Thumb", "Index": "Index", "Mid": "Middle", "Ring": "Ring", "Pinky": "Little"}
+_ANATOMICAL = {"Thumb": ("CMC", "MCP", "IP")} | {f: ("MCP", "PIP", "DIP") for f in ("Index", "Mid", "Ring", "Pinky")}
+
+
+def _insert_parent(data: BVHData, child: str, name: str, offset=None) -> BVHData:
+    """A joint without channels inserted between ``child`` and its parent, ``offset`` from the parent (default: at
+    the child's place, a twin); the child's offset shortened to match."""
+    joints = list(data.joints)
+    c = next(i for i, j in enumerate(joints) if j.name == child)
+    at = joints[c].offset if offset is None else np.asarray(offset, float)
+    new_joint = BVHJoint(name, joints[c].parent, at, (), 0)
+    out = []
+    for i, j in enumerate(joints):
+        parent = j.parent + (1 if j.parent >= c else 0) if j.parent >= 0 else -1
+        if i == c:
+            out.append(new_joint)
+            j = BVHJoint(j.name, c, j.offset - new_joint.offset, j.channels, j.channel_start, j.end_site)
+        else:
+            j = BVHJoint(j.name, parent, j.offset, j.channels, j.channel_start, j.end_site)
+        out.append(j)
+    return BVHData(out, data.motion, data.frame_time, data.header_frames)
+
+
+def _anatomical_names(style: str) -> dict[str, str]:
+    names = {}
+    for leap, word in _FINGER_WORD.items():
+        for k in range(3):
+            slot = _ANATOMICAL[leap][k]
+            names[f"r{leap}{k + 1}"] = {
+                "snake": f"R_{word}_{slot}",
+                "upper": f"RIGHT{word.upper()}{slot}",
+                "camel": f"RightHand{word}{slot}",
+                "fe": f"R_{word}_{slot}" + ("_FE" if k == 0 else ""),
+                "numbered": f"{word.lower()}_0{k + 1}_r",
+            }[style]
+    wrist = {"snake": "R_Wrist", "upper": "RIGHTWRIST", "camel": "RightWrist", "fe": "R_Wrist", "numbered": "hand_r"}
+    return names | {"rHand": wrist[style], "rForeArm": "lowerarm_r" if style == "numbered" else "R_Forearm"}
+
+
+@pytest.mark.parametrize("style", ["snake", "upper", "camel", "fe", "numbered"])
+def test_anatomical_naming_recognised_from_finger_words_and_chains(tmp_path, style):
+    leap = small_hand(6, 32)
+    ref = read_bvh(roundtrip(leap, tmp_path, "leap.bvh"))
+    data = _renamed(leap, _anatomical_names(style))
+    if style == "fe":  # abduction joint above each MCP, at the same place: the MCP keypoint is the first of the two
+        for word in _FINGER_WORD.values():
+            slot = "CMC" if word == "Thumb" else "MCP"
+            data = _insert_parent(data, f"R_{word}_{slot}_FE", f"R_{word}_{slot}_AA")
+    if style == "numbered":  # UE-style metacarpals between the hand and the first finger joint are no keypoints
+        for word in ("index", "middle", "ring", "little"):
+            data = _insert_parent(data, f"{word}_01_r", f"{word}_metacarpal_r", offset=(0.0, 0.0, 10.0))
+    rec = read_bvh(roundtrip(data, tmp_path, f"{style}.bvh"))
+    assert rec.convention == "anatomical" and rec.hand == "right"
+    np.testing.assert_allclose(rec.keypoints, ref.keypoints, atol=1e-9)
+
+
+def test_anatomical_left_hand_and_a_wrist_root_without_side(tmp_path):
+    right = small_hand(6, 33)
+    ref = read_bvh(roundtrip(right, tmp_path, "ref.bvh"))
+    left = _renamed(_mirror_to_left(right), {k.replace("r", "l", 1): v.replace("R_", "L_")
+                                             for k, v in _anatomical_names("snake").items()})  # fmt: skip
+    rec = read_bvh(roundtrip(left, tmp_path, "left.bvh"))
+    assert rec.hand == "left" and rec.convention == "anatomical"
+    np.testing.assert_allclose(rec.keypoints, ref.keypoints, atol=1e-9)
+    # a hand-only file: the wrist is the root and no name carries a side
+    joints = [j for j in right.joints if j.name != "rForeArm"]
+    hand_only = BVHData([BVHJoint("Wrist", -1, j.offset, POS + ZYX, 0) if j.name == "rHand" else
+                         BVHJoint(_anatomical_names("snake")[j.name].replace("R_", "") if not j.end_site else j.name,
+                                  j.parent - 1, j.offset, j.channels, j.channel_start - 6 + 6, j.end_site)
+                         for j in joints], right.motion, right.frame_time, right.header_frames)  # fmt: skip
+    rec = read_bvh(roundtrip(hand_only, tmp_path, "hand_only.bvh"))
+    assert rec.hand == "right" and any("give no side" in n for n in rec.notes)
+    assert read_bvh(tmp_path / "hand_only.bvh", hand="left").hand == "left"
+
+
+def _scrambled(data: BVHData) -> tuple[BVHData, dict[str, str]]:
+    """Joint names no rule can read (J0, J1, ...) and the leap name of each."""
+    names = {j.name: f"J{i}" for i, j in enumerate(data.joints) if not j.end_site}
+    return _renamed(data, names), names
+
+
+def _leap_map(names: dict[str, str], tips: bool = False) -> dict:
+    """A flat skeleton map of the scrambled names: keypoint names and indices mixed, tips left to End Sites."""
+    out = {names["rHand"]: "wrist"}
+    for f, (leap, word) in enumerate(_FINGER_WORD.items()):
+        for k in range(3):
+            out[names[f"r{leap}{k + 1}"]] = 1 + 4 * f + k if f % 2 else skeletons.MANO_NAMES[1 + 4 * f + k]
+    return out
+
+
+def test_skeleton_map_reads_any_naming(tmp_path):
+    import json
+
+    leap = small_hand(6, 34)
+    ref = read_bvh(roundtrip(leap, tmp_path, "leap.bvh"))
+    data, names = _scrambled(leap)
+    f = roundtrip(data, tmp_path, "odd.bvh")
+    with pytest.raises(BVHError, match=r"no hand skeleton found .*joints found: J0, J1, .*--skeleton-map FILE.json"):
+        read_bvh(f)
+    (tmp_path / "map.json").write_text(json.dumps(_leap_map(names)))
+    rec = read_bvh(f, skeleton_map=tmp_path / "map.json")
+    assert rec.convention == "skeleton_map"
+    np.testing.assert_allclose(rec.keypoints, ref.keypoints, atol=1e-9)
+    left = _renamed(_mirror_to_left(leap), {("l" + k[1:]): v for k, v in names.items()})
+    (tmp_path / "left_map.json").write_text(json.dumps({"left": _leap_map(names)}))
+    rec = read_bvh(roundtrip(left, tmp_path, "odd_left.bvh"), skeleton_map=tmp_path / "left_map.json")
+    assert rec.hand == "left"
+    np.testing.assert_allclose(rec.keypoints, ref.keypoints, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda m: {k: v for k, v in m.items() if v != "middle_pip"}, r"keypoints not mapped: middle_pip \(only tips"),
+        (lambda m: m | {"J0": "wrist"}, r"wrist is mapped twice \('J1' and 'J0'\)"),
+        (lambda m: m | {"J1": "palm"}, r"joint 'J1': unknown keypoint 'palm'; expected an index 0-20 or one of wrist"),
+        (lambda m: m | {"J1": 21}, r"joint 'J1': keypoint index 21 is outside 0-20"),
+        (lambda m: {("Nope" if v == "wrist" else k): v for k, v in m.items()}, r"joint 'Nope' \(wrist\) is not in"),
+        (lambda m: m | {"J0": "index_tip"}, r"index_tip \('J0'\) is not below"),
+        (lambda m: [1, 2], r"expected a JSON object of BVH joint name -> MANO keypoint"),
+    ],
+)
+def test_skeleton_map_errors(tmp_path, edit, message):
+    import json
+
+    data, names = _scrambled(small_hand(4, 35))
+    f = roundtrip(data, tmp_path, "odd.bvh")
+    (tmp_path / "map.json").write_text(json.dumps(edit(_leap_map(names))))
+    with pytest.raises(BVHError, match=message) as exc:
+        read_bvh(f, skeleton_map=tmp_path / "map.json")
+    assert "\n" not in str(exc.value) and "map.json" in str(exc.value)

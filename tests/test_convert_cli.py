@@ -376,3 +376,72 @@ def test_summary_lists_at_most_a_dozen_episodes():
     assert lines[0].startswith("vqace-convert-glove: wrote 15 episodes, 165 frames, 3.0 s at 50 fps to o")
     assert sum(line.startswith("  f") for line in lines) == C.MAX_SUMMARY_EPISODES
     assert "and 3 more episodes" in lines[-1]
+
+
+def _leap_doc(kp_m: np.ndarray, times: np.ndarray) -> dict:
+    """A leapjs-playback format-1 document of one right hand (keypoints in metres -> Leap's millimetres)."""
+    fields = ("mcpPosition", "pipPosition", "dipPosition", "tipPosition")
+    frames = []
+    for t, kp in zip(times, kp_m * 1000.0):
+        hand = {"id": 1, "type": "right", "wrist": kp[0].tolist(), "palmPosition": kp[9].tolist(),
+                "direction": [0.0, 0.0, -1.0], "palmNormal": [0.0, -1.0, 0.0]}
+        pointables = [{"id": 10 + f, "handId": 1, "type": f, **{n: kp[1 + 4 * f + k].tolist() for k, n in
+                                                                 enumerate(fields)}} for f in range(5)]
+        frames.append({"id": len(frames), "timestamp": int(round(t * 1e6)), "hands": [hand], "pointables": pointables})
+    return {"metadata": {"formatVersion": 1}, "frames": frames}
+
+
+def test_new_inputs_leap_json_npz_and_ros2_bag_in_one_folder(tmp_path, recordings):
+    """A folder of a Leap JSON (.json.lz), a keypoint .npz and a ROS 2 bag folder converts to three episodes; a JSON
+    file that is no recording (a skeleton map) is passed over."""
+    from lzstring import LZString
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from vqace.data.bvh import read_bvh
+
+    d, a, _, _, _ = recordings
+    rec = read_bvh(a)
+    mixed = tmp_path / "mixed"
+    mixed.mkdir()
+    (mixed / "leap.json.lz").write_text(LZString().compressToBase64(json.dumps(_leap_doc(rec.keypoints, rec.times))))
+    (mixed / "skeleton_map.json").write_text(json.dumps({"Hand": "wrist"}))
+    np.savez(mixed / "tracker.npz", keypoints=rec.keypoints, timestamps=rec.times + 3.0)
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    F, L = store.types["std_msgs/msg/Float32MultiArray"], store.types["std_msgs/msg/MultiArrayLayout"]
+    with Writer(mixed / "bag", version=8) as w:
+        conn = w.add_connection(M.DEFAULT_TOPIC, M.FLOAT32_MULTI_ARRAY, typestore=store)
+        for t, kp in zip(rec.times, rec.keypoints):
+            msg = F(layout=L(dim=[], data_offset=0), data=kp.ravel().astype(np.float32))
+            w.write(conn, int(round(t * 1e9)) + 1, store.serialize_cdr(msg, M.FLOAT32_MULTI_ARRAY))
+    r = run_cli(mixed, "--out", tmp_path / "ds")
+    assert r.returncode == 0, r.stderr
+    assert "wrote 3 episodes" in r.stdout, r.stdout
+    record = W.read_compat_record(tmp_path / "ds")
+    assert [Path(e["source"]).name for e in record["episodes"]] == ["bag", "leap.json.lz", "tracker.npz"]
+    assert [e["convention"] for e in record["episodes"]] == ["db3_mano", "leap_json", "keypoints_npz"]
+    frames = {e["frames"] for e in record["episodes"]}
+    assert len(frames) == 1  # one recording, three containers: the same number of frames
+    errs = [e["retarget_err_mean_mm"] for e in record["episodes"]]
+    assert max(errs) - min(errs) < 0.1, errs
+
+
+def test_skeleton_map_flag(tmp_path, recordings):
+    from vqace.data.bvh import BVHData, BVHJoint, parse_bvh, write_bvh
+
+    d, a, _, _, _ = recordings
+    data = parse_bvh(a.read_bytes())
+    names = {j.name: f"J{i}" for i, j in enumerate(data.joints) if not j.end_site}
+    joints = [j if j.end_site else BVHJoint(names[j.name], j.parent, j.offset, j.channels, j.channel_start)
+              for j in data.joints]  # fmt: skip
+    odd = write_bvh(tmp_path / "odd.bvh", BVHData(joints, data.motion, data.frame_time, data.header_frames))
+    r = run_cli(odd, "--out", tmp_path / "ds")
+    assert r.returncode == 2 and "--skeleton-map FILE.json" in r.stderr and "Traceback" not in r.stderr
+    from vqace.data import skeletons
+
+    hmap = skeletons.find_hands(data.names, data.parents)["right"]
+    mapping = {names[data.joints[i].name]: k for k, i in enumerate(hmap.keypoints) if not data.joints[i].end_site}
+    (tmp_path / "map.json").write_text(json.dumps(mapping))
+    r = run_cli(odd, "--out", tmp_path / "ds", "--skeleton-map", tmp_path / "map.json")
+    assert r.returncode == 0, r.stderr
+    assert "skeleton skeleton_map, right hand" in r.stdout

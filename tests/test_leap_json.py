@@ -95,7 +95,8 @@ def write(path, doc, lz: bool = False):
 def test_format_1_plain_json(tmp_path):
     kp = hand_motion()
     ts = _times_us(len(kp))
-    rec = L.read_leap_json(write(tmp_path / "rec.json", v1_doc([v1_frame(int(t), {"right": k}) for t, k in zip(ts, kp)])))
+    doc = v1_doc([v1_frame(int(t), {"right": k}) for t, k in zip(ts, kp)])
+    rec = L.read_leap_json(write(tmp_path / "rec.json", doc))
     np.testing.assert_allclose(rec.keypoints, kp * 1e-3, atol=1e-12)  # mm -> m, Leap axes kept
     np.testing.assert_allclose(rec.times, (ts - ts[0]) * 1e-6, atol=1e-12)  # microseconds, irregular
     assert rec.hand == "right" and rec.convention == "leap_json" and rec.joints is None

@@ -13,7 +13,6 @@ from __future__ import annotations
 import logging
 import math
 import re
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -108,20 +107,44 @@ _NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|[+-]?(?:nan|inf
 _MOTION_HEADER = re.compile(r"\s*Frames\s*:\s*(\S+)\s+Frame\s+Time\s*:\s*(\S+)", re.I)
 
 
+#: Byte-order marks -> (codec, name in messages).
+_BOMS = ((b"\xef\xbb\xbf", "utf-8", "UTF-8"), (b"\xff\xfe", "utf-16-le", "UTF-16"),
+         (b"\xfe\xff", "utf-16-be", "UTF-16"))  # fmt: skip
+
+
+def _decode_bytes(raw: bytes, source: str) -> str:
+    for bom, codec, label in _BOMS:
+        if raw.startswith(bom):
+            try:
+                return raw[len(bom) :].decode(codec)
+            except UnicodeDecodeError as exc:
+                raise BVHError(f"{source}: starts with a {label} byte-order mark but is not valid {label} text "
+                               f"(byte {exc.start + len(bom)})") from None
+    if b"\x00" in raw[:65536]:
+        if _looks_utf16(raw):
+            raise BVHError(f"{source}: UTF-16 text without a byte-order mark; save it as UTF-8 (or UTF-16 with a BOM)")
+        raise BVHError(f"{source}: binary data (NUL bytes), not a BVH text file")
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError:
+        return raw.decode("latin-1")
+
+
 def _decode(text_or_bytes: str | bytes, source: str) -> str:
-    if isinstance(text_or_bytes, str):
-        text = text_or_bytes
-    else:
-        raw = bytes(text_or_bytes)
-        if b"\x00" in raw[:65536]:
-            raise BVHError(f"{source}: binary data (NUL bytes), not a BVH text file")
-        try:
-            text = raw.decode("utf-8")
-        except UnicodeDecodeError:
-            text = raw.decode("latin-1")
+    """Text of a BVH file: UTF-8 (else Latin-1), or UTF-8 / UTF-16 (either byte order) with a byte-order mark."""
+    text = text_or_bytes if isinstance(text_or_bytes, str) else _decode_bytes(bytes(text_or_bytes), source)
     if "\x00" in text[:65536]:
         raise BVHError(f"{source}: binary data (NUL bytes), not a BVH text file")
     return text.lstrip("\ufeff")
+
+
+def _looks_utf16(raw: bytes) -> bool:
+    """ASCII text stored as UTF-16 without a BOM: every other byte of the start is NUL."""
+    head = raw[:4096]
+    if len(head) < 8:
+        return False
+    even, odd = head[0::2], head[1::2]
+    return even.count(0) > 0.9 * len(even) or odd.count(0) > 0.9 * len(odd)
 
 
 def _float(tok: str, what: str, source: str) -> float:
@@ -484,6 +507,7 @@ def read_bvh(
     units: str | None = None,
     convention: str | None = None,
     allow_static: bool = False,
+    skeleton_map: str | Path | skeletons.SkeletonMap | None = None,
 ) -> Recording:
     """Read a BVH hand recording into 21 MANO-order keypoints in metres, right-hand chirality.
 
@@ -491,8 +515,10 @@ def read_bvh(
         path: the .bvh file.
         hand: "right" or "left"; None = the hand the file has (right if it has both).
         units: "m", "cm" or "mm"; None = detect from the hand's size (wrist -> middle tip bone lengths).
-        convention: a name from :data:`vqace.data.skeletons.CONVENTIONS`; None = detect.
+        convention: a name from :data:`vqace.data.skeletons.CONVENTIONS` or ``"anatomical"``; None = detect.
         allow_static: accept a file whose fingers do not move (otherwise refused).
+        skeleton_map: a ``--skeleton-map`` JSON file (BVH joint name -> MANO keypoint name or index) or a parsed
+            :class:`~vqace.data.skeletons.SkeletonMap`, for a skeleton that is not recognised; replaces detection.
 
     Returns:
         :class:`~vqace.data.recording.Recording` with keypoints (T, 21, 3) float64 in the BVH world frame, metres
@@ -506,8 +532,11 @@ def read_bvh(
         raise BVHError(f"{path}: hand must be 'right' or 'left', not {hand!r}")
     if units is not None and units not in UNITS:
         raise BVHError(f"{path}: units must be one of {', '.join(UNITS)}, not {units!r}")
+    if skeleton_map is not None and not isinstance(skeleton_map, skeletons.SkeletonMap):
+        skeleton_map = skeletons.load_skeleton_map(skeleton_map)
     data = parse_bvh(_read_source(path), str(path))
-    return recording_from_bvh(data, path, hand=hand, units=units, convention=convention, allow_static=allow_static)
+    return recording_from_bvh(data, path, hand=hand, units=units, convention=convention, allow_static=allow_static,
+                              skeleton_map=skeleton_map)
 
 
 def recording_from_bvh(
@@ -518,19 +547,25 @@ def recording_from_bvh(
     units: str | None = None,
     convention: str | None = None,
     allow_static: bool = False,
+    skeleton_map: skeletons.SkeletonMap | None = None,
 ) -> Recording:
     """The second half of :func:`read_bvh` on parsed data: skeleton mapping, rest row, units, FK, mirroring, static
     check. Arguments as for :func:`read_bvh`; ``path`` only names the source in messages and the Recording."""
     path = Path(path)
     where = str(path)
     notes = list(data.notes)
-    hands = skeletons.find_hands(data.names, data.parents, convention=convention, where=where)
+    hands = skeletons.find_hands(data.names, data.parents, convention=convention, where=where,
+                                 skeleton_map=skeleton_map)
     side = hand if hand is not None else ("right" if "right" in hands else "left")
+    only = next(iter(hands.values()))
+    if side not in hands and len(hands) == 1 and not only.side_known:
+        hands = {side: only}  # a skeleton that names no side is whichever hand the user says
     if side not in hands:
         raise BVHError(f"{where}: no {side} hand in the file (found: {', '.join(hands)} hand)")
     hmap = hands[side]
     both = " (the file has both hands)" if len(hands) == 2 else ""
-    notes.append(f"skeleton {hmap.convention}, {side} hand{both}")
+    unsided = "" if hmap.side_known else " (the joint names give no side; --hand says which)"
+    notes.append(f"skeleton {hmap.convention}, {side} hand{both}{unsided}")
 
     motion = data.motion
     if motion.shape[0] > 1 and not motion[0].any():
@@ -567,34 +602,6 @@ def recording_from_bvh(
     times = np.arange(keypoints.shape[0], dtype=np.float64) * data.frame_time
     log.debug("%s: %d frames; %s", where, len(times), "; ".join(notes))
     return Recording(source=path, times=times, keypoints=keypoints, hand=side, convention=hmap.convention, notes=notes)
-
-
-def keypoints_per_s_benchmark(seconds: float = 600.0, fps: float = 60.0, repeats: int = 1) -> dict:
-    """Time :func:`read_bvh` (parse + FK to keypoints) on a synthetic Rokoko-style recording.
-
-    Returns:
-        ``{"parse_frames_per_s": ..., "frames": ..., "seconds_per_read": ..., "file_mb": ...}`` (best of repeats).
-    """
-    import tempfile
-
-    from vqace.data.synthetic import write_synthetic_bvh
-
-    with tempfile.TemporaryDirectory() as tmp:
-        f = write_synthetic_bvh(Path(tmp) / "bench.bvh", seconds=seconds, fps=fps, seed=0)
-        best = math.inf
-        frames = 0
-        for _ in range(max(1, repeats)):
-            t0 = time.perf_counter()
-            rec = read_bvh(f)
-            best = min(best, time.perf_counter() - t0)
-            frames = rec.num_frames
-        size = f.stat().st_size
-    return {
-        "parse_frames_per_s": frames / best,
-        "frames": frames,
-        "seconds_per_read": best,
-        "file_mb": size / 1e6,
-    }
 
 
 # --------------------------------------------------------------------------------------------------------- writing

@@ -29,6 +29,7 @@ from vqace.data import lerobot_writer as W
 from vqace.data._lerobot import check_lerobot_installed
 from vqace.data import mcap_io
 from vqace.data.recording import Recording
+from vqace.data.rosbag_io import is_bag_folder
 from vqace.data.skeletons import CONVENTIONS
 from vqace.errors import InputError
 from vqace.hand import joints as J
@@ -36,8 +37,9 @@ from vqace.hand import joints as J
 log = logging.getLogger(__name__)
 
 PROG = "vqace-convert-glove"
-#: Recording file types, by how the name ends (case-insensitive): BVH, MCAP, Leap Motion JSON (plain or lz-string).
-SUFFIXES = (".bvh", ".mcap", ".json", ".json.lz")
+#: Recording file types, by how the name ends (case-insensitive): BVH, MCAP, Leap Motion JSON (plain or lz-string),
+#: keypoint arrays, ROS 2 sqlite3 bags (a bag folder with metadata.yaml is one recording too).
+SUFFIXES = (".bvh", ".mcap", ".json", ".json.lz", ".npz", ".db3")
 #: The closing summary lists at most this many episodes one by one.
 MAX_SUMMARY_EPISODES = 12
 
@@ -50,6 +52,7 @@ class ConvertOptions:
     hand: str | None = None
     units: str | None = None
     convention: str | None = None
+    skeleton_map: Path | None = None
     allow_static: bool = False
     scale: float | None = None
     hand_model: Path | None = None
@@ -77,6 +80,8 @@ class ConvertOptions:
             raise InputError("--task: must not be empty")
         if self.hand_model is not None:
             self.hand_model = Path(self.hand_model)
+        if self.skeleton_map is not None:
+            self.skeleton_map = Path(self.skeleton_map)
         if self.export_mcap is not None:
             self.export_mcap = Path(self.export_mcap)
 
@@ -220,6 +225,8 @@ def _found_recording(path: Path) -> bool:
 def collect_inputs(paths: Sequence[str | Path]) -> list[Path]:
     """Expand files and folders (searched recursively for :data:`SUFFIXES`) into a sorted, unique file list.
 
+    A ROS 2 bag folder (``metadata.yaml`` + ``.db3``), given or met in a search, is one recording.
+
     Raises:
         InputError: a path is missing, unreadable, of an unsupported type, or a folder holds no recordings.
     """
@@ -230,8 +237,12 @@ def collect_inputs(paths: Sequence[str | Path]) -> list[Path]:
             raise InputError(f"{p}: no such file or folder")
         if not os.access(p, os.R_OK):
             raise InputError(f"{p}: cannot read (permission denied)")
-        if p.is_dir():
-            found = sorted(f for f in p.rglob("*") if f.is_file() and _found_recording(f))
+        if is_bag_folder(p):
+            files.append(p)
+        elif p.is_dir():
+            bags = sorted(d for d in p.rglob("*") if is_bag_folder(d))
+            found = sorted([f for f in p.rglob("*") if f.is_file() and _found_recording(f)
+                            and not any(b in f.parents for b in bags)] + bags)  # fmt: skip
             if not found:
                 raise InputError(f"{p}: folder holds no {', '.join(SUFFIXES)} recordings")
             files.extend(found)
@@ -255,6 +266,15 @@ def collect_inputs(paths: Sequence[str | Path]) -> list[Path]:
 def read_any(path: Path, opts: ConvertOptions) -> Recording:
     """Read one recording with the reader its suffix calls for."""
     kind = recording_suffix(path)
+    if kind == ".db3" or is_bag_folder(path):
+        from vqace.data.rosbag_io import read_rosbag
+
+        return read_rosbag(path, topic=opts.topic, jointstate_convention=opts.jointstate_convention, hand=opts.hand,
+                           units=opts.units, allow_static=opts.allow_static)
+    if kind == ".npz":
+        from vqace.data.keypoint_npz import read_keypoint_npz
+
+        return read_keypoint_npz(path, hand=opts.hand, units=opts.units, allow_static=opts.allow_static)
     if kind in (".json", ".json.lz"):
         from vqace.data.leap_json import read_leap_json
 
@@ -270,7 +290,8 @@ def read_any(path: Path, opts: ConvertOptions) -> Recording:
         )
     from vqace.data.bvh import read_bvh
 
-    return read_bvh(path, hand=opts.hand, units=opts.units, convention=opts.convention, allow_static=opts.allow_static)
+    return read_bvh(path, hand=opts.hand, units=opts.units, convention=opts.convention, allow_static=opts.allow_static,
+                    skeleton_map=opts.skeleton_map)
 
 
 def _resample(rec: Recording, values: np.ndarray, fps: int, notes: list[str] | None = None) -> np.ndarray:
@@ -510,16 +531,17 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog=PROG,
         description=(
-            "Convert glove recordings (BVH, or MCAP ROS 2 bags) into a LeRobot dataset of 11-DoF Faive-hand "
-            "trajectories: one episode per input file, observation.state = joint positions in actuator space, "
-            "action = the next frame's state. Keypoints are resampled to --fps by linear interpolation and "
-            "retargeted to the hand's joints. Bad input exits 2 with one line naming the file; nothing is written."
+            "Convert hand recordings (BVH, MCAP or sqlite3 ROS 2 bags, Leap Motion JSON, keypoint .npz) into a "
+            "LeRobot dataset of 11-DoF Faive-hand trajectories: one episode per input file, observation.state = "
+            "joint positions in actuator space, action = the next frame's state. Keypoints are resampled to --fps "
+            "and retargeted to the hand's joints. Bad input exits 2 with one line naming the file; nothing is written."
         ),
         epilog="Example: vqace-convert-glove recordings/ --out outputs/glove_ds --keypoints  (docs/data.md)",
         formatter_class=_HelpFormatter,
     )
     p.add_argument("inputs", nargs="+", metavar="INPUT",
-                   help="recording files (.bvh, .mcap) or folders searched recursively for them")
+                   help="recording files (.bvh, .mcap, .db3 or a ROS 2 bag folder, .json/.json.lz, .npz) or folders "
+                        "searched recursively for them")
     p.add_argument("--out", required=True, type=Path, metavar="DIR",
                    help="dataset folder to create (written to a temporary folder beside it, renamed at the end)")
     p.add_argument("--fps", type=float, default=50, help="output frame rate (a whole number; LeRobot stores an int)")
@@ -530,6 +552,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="length unit of the input (default: detected from the BVH skeleton; metres for MCAP)")
     p.add_argument("--convention", default=None, choices=tuple(CONVENTIONS),
                    help="BVH skeleton naming convention (docs/data.md, 'Skeleton conventions'); default: detected")
+    p.add_argument("--skeleton-map", type=Path, default=None, metavar="FILE.json",
+                   help="BVH joint name -> MANO keypoint (name or index 0-20) for a skeleton the converter does not "
+                        "recognise (docs/data.md, 'Skeleton maps')")
     p.add_argument("--allow-static", action="store_true",
                    help="accept recordings whose fingers do not move (e.g. a suit recorded without gloves)")
     p.add_argument("--scale", type=float, default=None,
@@ -584,6 +609,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         hand=args.hand,
         units=args.units,
         convention=args.convention,
+        skeleton_map=args.skeleton_map,
         allow_static=args.allow_static,
         scale=args.scale,
         hand_model=args.hand_model,

@@ -22,7 +22,9 @@ import contextlib
 import io
 import logging
 import struct
+from collections.abc import Callable, Iterable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -241,6 +243,92 @@ def _decoded(path: Path, f, topic: str):
         raise InputError(f"{path}: cannot decode topic {topic!r} ({type(exc).__name__}: {_one_line(exc)})") from None
 
 
+def check_reader_args(jointstate_convention: str, units: str | None, hand: str | None) -> None:
+    """Validate the options every topic reader (MCAP, ROS 2 bag) takes; InputError naming the flag."""
+    if jointstate_convention not in JOINTSTATE_CONVENTIONS:
+        raise InputError(
+            f"--jointstate-convention: expected one of {JOINTSTATE_CONVENTIONS}, got {jointstate_convention!r}"
+        )
+    if units is not None and units not in UNIT_SCALE:
+        raise InputError(f"--units: expected one of {tuple(UNIT_SCALE)} for MCAP keypoints, got {units!r}")
+    if hand not in (None, "right", "left"):
+        raise InputError(f"--hand: expected right or left, got {hand!r}")
+
+
+def select_topic(
+    path: Path, topic: str, topics: dict[str, str], has_hand_joints: Callable[[str], bool]
+) -> str:
+    """The topic to read: ``topic`` when the file has it, else the first JointState topic with the 11 hand joints.
+
+    Args:
+        path: the file, for messages.
+        topic: the asked-for topic (``--topic``).
+        topics: ``{topic: message type}`` of the file, in file order (types normalised, ``pkg/msg/Type``).
+        has_hand_joints: whether a JointState topic's first message names the 11 hand joints.
+
+    Raises:
+        InputError: no such topic and no usable JointState (the message lists the topics found).
+    """
+    if topic in topics:
+        return topic
+    for name, typ in topics.items():
+        if typ == JOINT_STATE and has_hand_joints(name):
+            return name
+    found = ", ".join(f"{t} ({ty or 'no schema'})" for t, ty in topics.items()) or "none"
+    raise InputError(
+        f"{path}: no topic {topic!r} ({FLOAT32_MULTI_ARRAY}, 63 numbers) and no {JOINT_STATE} with the "
+        f"11 hand joints; topics found: {found}"
+    )
+
+
+def names_hand_joints(msg: Any) -> bool:
+    """Whether a decoded JointState message names all 11 hand joints."""
+    return set(J.JOINT_NAMES) <= set(msg.name)
+
+
+def recording_from_messages(
+    path: Path,
+    topic: str,
+    typ: str,
+    messages: Iterable[tuple[int, Any]],
+    *,
+    jointstate_convention: str = "actuator",
+    hand: str | None = None,
+    units: str | None = None,
+    allow_static: bool = False,
+    source_kind: str = "mcap",
+) -> Recording:
+    """A :class:`Recording` from one topic's decoded messages, whatever container they came from.
+
+    Args:
+        path: the file, for messages and the Recording.
+        topic: the topic read.
+        typ: its message type (``std_msgs/msg/Float32MultiArray`` keypoints or ``sensor_msgs/msg/JointState``).
+        messages: ``(log time ns, decoded message)`` pairs in file order; a message is anything with the ROS
+            fields as attributes (``data``, ``layout.data_offset``; ``name``, ``position``, ``header.stamp``).
+        jointstate_convention, hand, units, allow_static: as for :func:`read_mcap`.
+        source_kind: the ``convention`` prefix (``"mcap"`` gives ``mcap_mano`` / ``mcap_jointstate``).
+
+    Raises:
+        InputError: wrong type, sizes, NaN, too few messages, static fingers.
+    """
+    if typ == FLOAT32_MULTI_ARRAY:
+        times, kp, notes = keypoints_from_messages(path, topic, messages)
+        kp = kp * UNIT_SCALE[units or "m"]
+        check_fingers_move(kp, str(path), allow_static=allow_static, notes=notes)
+        if hand == "left":
+            kp = kp * np.array([-1.0, 1.0, 1.0])
+            notes.append("left hand mirrored into the right-hand frame (x -> -x)")
+        return Recording(path, times, keypoints=kp, hand=hand or "right", convention=f"{source_kind}_mano",
+                         notes=notes)
+    if typ == JOINT_STATE:
+        times, q, notes = joint_states_from_messages(path, topic, messages, jointstate_convention)
+        return Recording(path, times, joints=q, hand=hand or "right", convention=f"{source_kind}_jointstate",
+                         notes=notes)
+    raise InputError(f"{path}: topic {topic!r} has type {typ or 'unknown'}, expected {FLOAT32_MULTI_ARRAY} "
+                     f"(MANO keypoints) or {JOINT_STATE}")
+
+
 def read_mcap(
     path: str | Path,
     *,
@@ -269,54 +357,28 @@ def read_mcap(
         InputError: one line naming the file and the problem (not MCAP, no usable topic, wrong sizes, NaN, ...).
     """
     path = Path(path)
-    if jointstate_convention not in JOINTSTATE_CONVENTIONS:
-        raise InputError(
-            f"--jointstate-convention: expected one of {JOINTSTATE_CONVENTIONS}, got {jointstate_convention!r}"
-        )
-    if units is not None and units not in UNIT_SCALE:
-        raise InputError(f"--units: expected one of {tuple(UNIT_SCALE)} for MCAP keypoints, got {units!r}")
-    if hand not in (None, "right", "left"):
-        raise InputError(f"--hand: expected right or left, got {hand!r}")
+    check_reader_args(jointstate_convention, units, hand)
     with _open(path) as f:
         topics = _topics(path, f)
-        chosen = topic if topic in topics else None
-        if chosen is None:
-            for name, (typ, schema) in topics.items():
-                if typ == JOINT_STATE:
-                    _check_schema(path, name, schema)
-                    if _has_hand_joints(path, f, name):
-                        chosen = name
-                        break
-        if chosen is None:
-            found = ", ".join(f"{t} ({ty or 'no schema'})" for t, (ty, _) in topics.items()) or "none"
-            raise InputError(
-                f"{path}: no topic {topic!r} ({FLOAT32_MULTI_ARRAY}, 63 numbers) and no {JOINT_STATE} with the "
-                f"11 hand joints; topics found: {found}"
-            )
+
+        def has_hand_joints(name: str) -> bool:
+            _check_schema(path, name, topics[name][1])
+            return _has_hand_joints(path, f, name)
+
+        chosen = select_topic(path, topic, {t: ty for t, (ty, _) in topics.items()}, has_hand_joints)
         typ, schema = topics[chosen]
         if typ in (FLOAT32_MULTI_ARRAY, JOINT_STATE):
             _check_schema(path, chosen, schema)
-        if typ == FLOAT32_MULTI_ARRAY:
-            times, kp, notes = _read_keypoints(path, f, chosen)
-            kp = kp * UNIT_SCALE[units or "m"]
-            check_fingers_move(kp, str(path), allow_static=allow_static, notes=notes)
-            if hand == "left":
-                kp = kp * np.array([-1.0, 1.0, 1.0])
-                notes.append("left hand mirrored into the right-hand frame (x -> -x)")
-            rec = Recording(path, times, keypoints=kp, hand=hand or "right", convention="mcap_mano", notes=notes)
-        elif typ == JOINT_STATE:
-            times, q, notes = _read_joint_states(path, f, chosen, jointstate_convention)
-            rec = Recording(path, times, joints=q, hand=hand or "right", convention="mcap_jointstate", notes=notes)
-        else:
-            raise InputError(f"{path}: topic {chosen!r} has type {typ or 'unknown'}, expected {FLOAT32_MULTI_ARRAY} "
-                             f"(MANO keypoints) or {JOINT_STATE}")
+        messages = ((item.message.log_time, item.decoded_message) for item in _decoded(path, f, chosen))
+        rec = recording_from_messages(path, chosen, typ, messages, jointstate_convention=jointstate_convention,
+                                      hand=hand, units=units, allow_static=allow_static, source_kind="mcap")
     log.info("%s: %d frames over %.2f s from %s (%s)", path, rec.num_frames, rec.duration, chosen, typ)
     return rec
 
 
 def _has_hand_joints(path: Path, f, topic: str) -> bool:
     for item in _decoded(path, f, topic):
-        return set(J.JOINT_NAMES) <= set(item.decoded_message.name)
+        return names_hand_joints(item.decoded_message)
     return False
 
 
@@ -339,19 +401,26 @@ def _finish_times(
     return times, values, notes
 
 
-def _read_keypoints(path: Path, f, topic: str) -> tuple[np.ndarray, np.ndarray, list[str]]:
+def keypoints_from_messages(
+    path: Path, topic: str, messages: Iterable[tuple[int, Any]]
+) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """Float32MultiArray keypoint messages -> times (T,) s from 0, keypoints (T, 21, 3) file units, notes.
+
+    Args:
+        messages: ``(log time ns, decoded message)`` pairs; times are the log times.
+    """
     stamps, rows = [], []
     n = NUM_KEYPOINTS * 3
-    for k, item in enumerate(_decoded(path, f, topic)):
-        data = np.asarray(item.decoded_message.data, dtype=np.float64)
-        offset = int(getattr(getattr(item.decoded_message, "layout", None), "data_offset", 0) or 0)
+    for k, (log_time, msg) in enumerate(messages):
+        data = np.asarray(msg.data, dtype=np.float64)
+        offset = int(getattr(getattr(msg, "layout", None), "data_offset", 0) or 0)
         data = data[offset:]  # MultiArrayLayout: padding elements at the front
         if data.shape != (n,):
             raise InputError(f"{path}: message {k} on {topic!r} has {data.size} numbers, expected {n} "
                              f"({NUM_KEYPOINTS} MANO keypoints x 3)")
         if not np.isfinite(data).all():
             raise InputError(f"{path}: message {k} on {topic!r} contains NaN or inf")
-        stamps.append(item.message.log_time)
+        stamps.append(log_time)
         rows.append(data)
     if not rows:
         raise InputError(f"{path}: topic {topic!r} has no messages")
@@ -359,10 +428,18 @@ def _read_keypoints(path: Path, f, topic: str) -> tuple[np.ndarray, np.ndarray, 
     return times, values.reshape(-1, NUM_KEYPOINTS, 3), notes
 
 
-def _read_joint_states(path: Path, f, topic: str, convention: str) -> tuple[np.ndarray, np.ndarray, list[str]]:
+def joint_states_from_messages(
+    path: Path, topic: str, messages: Iterable[tuple[int, Any]], convention: str
+) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """JointState messages -> times (T,) s from 0, q (T, 11) actuator space (clipped, noted), notes.
+
+    Args:
+        messages: ``(log time ns, decoded message)`` pairs; times are the header stamps (the log times when any
+            message lacks a stamp).
+        convention: ``"actuator"`` or ``"total"`` (halved on the nine rolling joints).
+    """
     stamps, log_times, rows = [], [], []
-    for k, item in enumerate(_decoded(path, f, topic)):
-        msg = item.decoded_message
+    for k, (log_time, msg) in enumerate(messages):
         names = list(msg.name)
         missing = [n for n in J.JOINT_NAMES if n not in names]
         if missing:
@@ -375,7 +452,7 @@ def _read_joint_states(path: Path, f, topic: str, convention: str) -> tuple[np.n
         if not np.isfinite(q).all():
             raise InputError(f"{path}: JointState message {k} on {topic!r} contains NaN or inf")
         stamps.append(int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec))
-        log_times.append(item.message.log_time)
+        log_times.append(log_time)
         rows.append(q)
     if not rows:
         raise InputError(f"{path}: topic {topic!r} has no messages")

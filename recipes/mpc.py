@@ -77,6 +77,7 @@ def parse_args(argv):
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE",
                    help="override one planner config field (value parsed as YAML)")
     p.add_argument("--video", type=Path, help="write the first seed's episode as MP4")
+    p.add_argument("--dataset", type=Path, help="write the planner's episodes as a LeRobot dataset (a new folder)")
     p.add_argument("--no-hold", action="store_true", help="skip the hold baseline")
     p.add_argument("--nthread", type=int, help="rollout threads of the planner")
     return p.parse_args(argv)
@@ -185,6 +186,81 @@ class HoldPolicy:
         return td.set(K.ACTION, self.held.clone())
 
 
+class EpisodeDataset:
+    """The planner's executed episodes as a LeRobot dataset: ``observation.state`` (the actuated joints' positions,
+    hand then wrist / arm), ``action`` (nu), ``cost`` (2: the env's cost of the step and the cost the planner
+    predicted for its plan) and, for the latent planners, ``mpc.tokens`` (m) or
+    ``mpc.latents`` (m * D). Written under ``<root>.partial`` and renamed when complete."""
+
+    def __init__(self, root: Path, task: str, planner, fps: float) -> None:
+        from vqace.data._lerobot import lerobot_dataset_cls
+
+        self.root = Path(root)
+        if self.root.exists():
+            raise InputError(f"{self.root}: a dataset folder must not exist before it is written")
+        self.tmp = self.root.with_name(self.root.name + ".partial")
+        if self.tmp.exists():
+            raise InputError(f"{self.tmp}: left over from an interrupted run; remove it")
+        env = planner.env
+        names = [env.model.actuator(i).name for i in range(env.nu)]
+        self.features = {
+            K.STATE: {"dtype": "float32", "shape": (env.nu,), "names": names},
+            K.ACTION: {"dtype": "float32", "shape": (env.nu,), "names": names},
+            # two columns: a (1,) feature is a scalar column, which lerobot 0.4.4 cannot write with numpy 2
+            K.COST: {"dtype": "float32", "shape": (2,), "names": ["cost", "planned_cost"]},
+        }
+        self.token_key = None
+        if isinstance(planner, LatentSampling):
+            if planner.discrete:
+                self.token_key, shape, dtype = K.MPC_TOKENS, (planner.num_tokens,), "int64"
+            else:
+                self.token_key = K.MPC_LATENTS
+                shape, dtype = (planner.num_tokens * planner.tokenizer.config.latent_dim,), "float32"
+            self.features[".".join(self.token_key)] = {"dtype": dtype, "shape": shape, "names": None}
+        self.task, self.fps, self.frames, self.episodes = task, int(round(fps)), 0, 0
+        self.ds = lerobot_dataset_cls().create(repo_id=f"local/mpc_{task}", fps=self.fps, root=self.tmp,
+                                               features=self.features, use_videos=False)
+
+    def add_episode(self, td, label: str) -> None:
+        from vqace.data._lerobot import skip_image_embedding_without_images
+
+        state = td[K.HAND_QPOS][0]
+        if K.ARM_QPOS in td.keys():
+            state = torch.cat([state, td[K.ARM_QPOS][0]], dim=-1)
+        action = td[K.ACTION][0]
+        cost = torch.cat([td["next", K.COST][0], td[K.MPC_COST][0]], dim=-1)  # (T, 2)
+        tokens = None if self.token_key is None else td[self.token_key][0].reshape(state.shape[0], -1)
+        for t in range(state.shape[0]):
+            frame = {K.STATE: state[t].float().numpy(), K.ACTION: action[t].float().numpy(),
+                     K.COST: cost[t].float().numpy(), K.TASK: label}
+            if tokens is not None:
+                frame[".".join(self.token_key)] = tokens[t].numpy()
+            self.ds.add_frame(frame)
+        with skip_image_embedding_without_images(self.features):
+            self.ds.save_episode()
+        self.frames += state.shape[0]
+        self.episodes += 1
+
+    def close(self, record: dict) -> Path:
+        from vqace.hand import joints as J
+
+        self.ds.finalize()
+        meta = J.compat_record(self.fps)
+        meta.update(record, total_episodes=self.episodes, total_frames=self.frames)
+        (self.tmp / K.COMPAT_FILE).write_text(json.dumps(meta, indent=2) + "\n")
+        self.tmp.rename(self.root)
+        return self.root
+
+    def abort(self) -> None:
+        import shutil
+
+        try:
+            self.ds.finalize()
+        except Exception:  # noqa: BLE001 - best effort on a failing path
+            pass
+        shutil.rmtree(self.tmp, ignore_errors=True)
+
+
 @main_wrapper(PROG)
 def main(argv=None) -> int:
     args = parse_args(argv)
@@ -198,8 +274,29 @@ def main(argv=None) -> int:
     runs = {"planner": [], "hold": []}
     total = steps * len(args.seeds) * (1 if args.no_hold else 2)
     frames = [] if args.video else None
+    dataset = EpisodeDataset(args.dataset, args.task, planner, config.control_hz) if args.dataset else None
     ms = []
     t0 = time.perf_counter()
+    try:
+        run_all(args, planner, config, steps, metric, runs, frames, ms, dataset, total)
+    except BaseException:
+        if dataset is not None:
+            dataset.abort()
+        raise
+    planner.close()
+    if dataset is not None:
+        dataset.close({"planner": args.planner, "samples": args.samples, "seeds": args.seeds,
+                       "config": config.to_dict()})
+    if frames:
+        from vqace.envs.render import write_video
+
+        write_video(frames, args.video, fps=config.control_hz)
+    _report(args, config, planner, runs, ms, metric_name, t0)
+    return 0
+
+
+def run_all(args, planner, config, steps, metric, runs, frames, ms, dataset, total) -> None:
+    rule = SUCCESS_RULES.get(args.task, "final")
     with tqdm(total=total, desc=f"{args.task} {args.planner} N={args.samples}", unit="step") as bar:
         for i, seed in enumerate(args.seeds):
             env = TransformedEnv(make_env(args.task, num_envs=1, seed=seed, emit_state=True,
@@ -209,19 +306,18 @@ def main(argv=None) -> int:
             td, values = run_episode(env, planner, steps, bar, metric, frames if i == 0 else None)
             replanned = td[K.MPC_REPLANNED].reshape(-1).numpy()
             ms.extend(td[K.MPC_PLANNING_MS].reshape(-1).numpy()[replanned].tolist())
-            runs["planner"].append(dict(seed=seed, **summarise(td, steps, values, SUCCESS_RULES.get(args.task, "final"))))
+            runs["planner"].append(dict(seed=seed, **summarise(td, steps, values, rule)))
+            if dataset is not None:
+                dataset.add_episode(td, f"{args.task} {args.planner} seed {seed}")
             if not args.no_hold:
                 env.set_seed(seed)  # the same reset draw as the planner's episode
                 held = HoldPolicy(planner.env.ctrl_columns)
                 td, values = run_episode(env, held, steps, bar, metric)
-                runs["hold"].append(dict(seed=seed, **summarise(td, steps, values, SUCCESS_RULES.get(args.task, "final"))))
+                runs["hold"].append(dict(seed=seed, **summarise(td, steps, values, rule)))
             env.close()
-    planner.close()
-    if frames:
-        from vqace.envs.render import write_video
 
-        write_video(frames, args.video, fps=config.control_hz)
 
+def _report(args, config, planner, runs, ms, metric_name, t0) -> None:
     def mean(rows, key):
         vals = [r[key] for r in rows if key in r]
         return float(np.mean(vals)) if vals else None
@@ -233,8 +329,9 @@ def main(argv=None) -> int:
         "task_metric_name": metric_name,
         "success_rate": mean(runs["planner"], "success"), "hold_success_rate": mean(runs["hold"], "success"),
         "planning_ms": float(np.mean(ms)) if ms else None, "compute_penalty": config.compute_penalty,
-        "planning_timestep": config.planning_timestep, "tokenizer": getattr(planner, "tokenizer", None) and (
-            config.tokenizer or f"vqace.policies.vqace.{PLANNERS[args.planner][1]}"),
+        "planning_timestep": config.planning_timestep,
+        "tokenizer": (config.tokenizer or f"vqace.policies.vqace.{PLANNERS[args.planner][1]}")
+        if isinstance(planner, LatentSampling) else None,
         "config": config.to_dict(), "wall_s": round(time.perf_counter() - t0, 1),
         "per_seed": runs,
     }
@@ -242,8 +339,9 @@ def main(argv=None) -> int:
         result["cost_vs_hold"] = result["mean_cost"] / result["hold_cost"]
     if args.video:
         result["video"] = str(args.video)
+    if args.dataset:
+        result["dataset"] = str(args.dataset)
     print(json.dumps(result))
-    return 0
 
 
 if __name__ == "__main__":

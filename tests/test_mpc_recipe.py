@@ -59,3 +59,21 @@ def test_wrong_kind_of_tokenizer_and_bad_field_are_refused(recipe, capsys, tmp_p
     assert "VAE tokenizer" in capsys.readouterr().err
     assert recipe.main(TINY + ["--planner", "spline", "--set", "sigmaa=0.2"]) == 2
     assert "unknown field 'sigmaa'" in capsys.readouterr().err
+
+
+@pytest.mark.slow  # lerobot's import and writer: about 8 s here
+def test_dataset_of_the_executed_episodes(recipe, capsys, tmp_path):
+    from vqace.data._lerobot import lerobot_dataset_cls
+
+    torch.manual_seed(0)
+    VQACETokenizer(VQACEConfig.small()).save_pretrained(tmp_path / "tok")
+    root = tmp_path / "runs"
+    assert recipe.main(TINY + ["--planner", "latent", "--seeds", "0", "1", "--tokenizer", str(tmp_path / "tok"),
+                               "--no-hold", "--dataset", str(root)]) == 0
+    capsys.readouterr()
+    ds = lerobot_dataset_cls()("local/mpc_ball_rolling", root=root)
+    assert ds.num_episodes == 2 and ds.num_frames == 10
+    frame = ds[0]
+    assert frame["observation.state"].shape == (14,) and frame["mpc.tokens"].shape == (5,)
+    assert json.loads((root / "meta" / "vqace.json").read_text())["planner"] == "latent"
+    assert not (tmp_path / "runs.partial").exists()

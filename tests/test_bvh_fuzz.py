@@ -125,3 +125,39 @@ def test_random_valid_skeletons(data):
     motion = base.motion * data.draw(st.sampled_from([1.0, 0.0, 1e6]))
     text = bvh_text(BVHData(joints, motion, 0.025, 5), precision=3)
     _read(text)
+
+
+ANATOMICAL_POOL = ["R_Wrist", "Wrist", "R_Index_MCP", "R_Index_PIP", "R_Index_DIP", "R_Index_Tip", "R_Thumb_CMC",
+                   "R_Thumb_IP", "index_01_r", "index_metacarpal_r", "RightHandLittle2", "L_Ring_PIP", "MIDDLE_DIP",
+                   "R_Middle_MCP_AA", "thumbTip", "Pinky", "R_Ring_Nub", "x"]  # fmt: skip
+
+
+@FUZZ
+@given(st.data())
+def test_random_anatomical_skeletons(data):
+    """Leap geometry under anatomical names (R_<Finger>_<slot>), then renamed, re-parented or scaled at random: the
+    structural matcher either maps a hand or raises BVHError."""
+    from vqace.data.bvh import BVHData, BVHJoint
+
+    slots = {"Thumb": ("CMC", "MCP", "IP")} | {f: ("MCP", "PIP", "DIP") for f in ("Index", "Mid", "Ring", "Pinky")}
+    word = {"Mid": "Middle", "Pinky": "Little"}
+    base = small_hand(5, data.draw(st.integers(0, 3)))
+    joints = []
+    for j in base.joints:
+        name = j.name
+        if name[1:-1] in slots and name[-1] in "123":
+            name = f"R_{word.get(name[1:-1], name[1:-1])}_{slots[name[1:-1]][int(name[-1]) - 1]}"
+        elif name == "rHand":
+            name = "R_Wrist"
+        joints.append(BVHJoint(name, j.parent, j.offset.copy(), j.channels, j.channel_start, j.end_site))
+    for _ in range(data.draw(st.integers(0, 4))):
+        k = data.draw(st.integers(0, len(joints) - 1))
+        op = data.draw(st.sampled_from(["rename", "reparent", "scale"]))
+        if op == "rename" and not joints[k].end_site:
+            joints[k].name = data.draw(st.sampled_from(ANATOMICAL_POOL))
+        elif op == "reparent" and k > 0:
+            joints[k].parent = data.draw(st.integers(-1, k - 1))
+        elif op == "scale":
+            joints[k].offset = joints[k].offset * data.draw(st.sampled_from([0.0, 1e-6, 1e3, -1.0]))
+    text = bvh_text(BVHData(joints, base.motion, 0.025, 5), precision=3)
+    _read(text)

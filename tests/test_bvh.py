@@ -644,3 +644,12 @@ def test_skeleton_map_errors(tmp_path, edit, message):
     with pytest.raises(BVHError, match=message) as exc:
         read_bvh(f, skeleton_map=tmp_path / "map.json")
     assert "\n" not in str(exc.value) and "map.json" in str(exc.value)
+
+
+def test_anatomical_convention_forced(tmp_path):
+    f = roundtrip(_renamed(small_hand(4, 36), _anatomical_names("snake")), tmp_path, "snake.bvh")
+    assert read_bvh(f, convention="anatomical").convention == "anatomical"
+    leap = roundtrip(_scrambled(small_hand(4, 36))[0], tmp_path, "odd.bvh")
+    with pytest.raises(BVHError, match=r"no hand skeleton with anatomical finger names found .*--skeleton-map"):
+        read_bvh(leap, convention="anatomical")
+    assert "anatomical" in str(pytest.raises(BVHError, read_bvh, f, convention="vicon").value)

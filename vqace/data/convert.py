@@ -30,7 +30,7 @@ from vqace.data._lerobot import check_lerobot_installed
 from vqace.data import mcap_io
 from vqace.data.recording import Recording
 from vqace.data.rosbag_io import is_bag_folder
-from vqace.data.skeletons import CONVENTIONS
+from vqace.data.skeletons import ANATOMICAL, CONVENTIONS
 from vqace.errors import InputError
 from vqace.hand import joints as J
 
@@ -203,6 +203,12 @@ def recording_suffix(path: Path) -> str | None:
     name = path.name.lower()
     matches = [s for s in SUFFIXES if name.endswith(s)]
     return max(matches, key=len) if matches else None
+
+
+def recording_stem(path: Path) -> str:
+    """The file name without its recording suffix (``grab.json.lz`` -> ``grab``; ``Path.stem`` would keep ``.json``)."""
+    kind = recording_suffix(path)
+    return path.name[: len(path.name) - len(kind)] if kind and len(path.name) > len(kind) else path.stem
 
 
 def _found_recording(path: Path) -> bool:
@@ -550,7 +556,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "mirrored into the right-hand frame")
     p.add_argument("--units", choices=("m", "cm", "mm"), default=None,
                    help="length unit of the input (default: detected from the BVH skeleton; metres for MCAP)")
-    p.add_argument("--convention", default=None, choices=tuple(CONVENTIONS),
+    p.add_argument("--convention", default=None, choices=(*CONVENTIONS, ANATOMICAL),
                    help="BVH skeleton naming convention (docs/data.md, 'Skeleton conventions'); default: detected")
     p.add_argument("--skeleton-map", type=Path, default=None, metavar="FILE.json",
                    help="BVH joint name -> MANO keypoint (name or index 0-20) for a skeleton the converter does not "

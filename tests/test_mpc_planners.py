@@ -207,3 +207,17 @@ def test_ablations_and_time_shifts_run(env, overrides, time_shift):
     key = K.MPC_LATENTS if overrides.get("quantizer") == "vae" else K.MPC_TOKENS
     assert key in out.keys(include_nested=True)
     planner.close()
+
+
+def test_planning_model_with_its_own_timestep(env):
+    import inspect
+
+    from vqace.envs.base import HandEnv
+
+    if "timestep" not in inspect.signature(HandEnv.__init__).parameters:
+        pytest.skip("this checkout's envs take no timestep option yet")
+    planner = PredictiveSampling(PredictiveSamplingConfig(**FAST, planning_timestep=0.01))
+    assert planner.env.model.opt.timestep == 0.01 and planner.env.frame_skip == 2
+    out = planner(env.reset())  # the 2 ms env's state row plans on the 10 ms model
+    assert np.isfinite(out[K.ACTION].numpy()).all()
+    planner.close()

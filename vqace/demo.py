@@ -1,12 +1,13 @@
 """``make demo`` (``python -m vqace.demo``): the whole pipeline on generated sample data, stage by stage.
 
 Stage 1 (:func:`convert_stage`): write 8 synthetic 30 s glove recordings (BVH, Rokoko Studio naming; a stand-in
-for real recordings, see :mod:`vqace.data.synthetic`) under ``<out>/recordings`` and convert them with
-``vqace-convert-glove``'s code path into the LeRobot dataset ``<out>/dataset`` (8 episodes, so later stages can
-split by episode). Later stages take the dataset path it returns.
+for real recordings, calibrated to the motion statistics of real manipulation, see :mod:`vqace.data.synthetic`)
+under ``<out>/recordings`` and convert them with ``vqace-convert-glove``'s code path into the LeRobot dataset
+``<out>/dataset`` (8 episodes, so later stages can split by episode). Later stages take the dataset path it returns.
 
-Stage 2 (:func:`tokenizer_stage`): train the tokenizer's ``small`` preset on that dataset (episode split, a few
-minutes on a CPU) into ``<out>/tokenizer`` and print its validation L1 next to the "hold q_t" baseline.
+Stage 2 (:func:`tokenizer_stage`, through :func:`train_stage`): train the tokenizer's ``small`` preset on that
+dataset (episode split, a few minutes on a CPU) into ``<out>/tokenizer`` and print its validation L1 next to the
+"hold q_t" baseline. :data:`DEFAULT_DATASET` (the stage 1 dataset) is the default of the tokenizer recipes.
 """
 
 from __future__ import annotations
@@ -133,7 +134,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     start = time.perf_counter()
     overrides = {} if args.steps is None else {"steps": args.steps}
     s = tokenizer_stage(dataset, args.out, **overrides)
-    print(f"demo stage 2 done in {time.perf_counter() - start:.0f} s ({s['steps']} steps): tokenizer at {s['model_dir']}")
+    print(f"demo stage 2 done in {time.perf_counter() - start:.0f} s ({s['steps']} steps): "
+          f"tokenizer at {s['model_dir']}")
     print(f"  validation L1 {s['val_l1']:.4f} rad  vs  hold q_t (predict no motion) {s['hold_l1']:.4f} rad"
           f"  [held-out episodes {s['split']['val']}]")
     if s.get("distinct_sequences") is not None:

@@ -7,9 +7,13 @@ generator's habits.
 How it moves: a library of grasp and gesture poses (:data:`POSES`: fist, pinch, tripod, power grasp, lateral pinch,
 point, ok sign, ...), each visit perturbed along a few postural-synergy directions (:data:`SYNERGIES`: overall
 closure, MCP-vs-IP flexion, radial-ulnar gradient, spread), joined by minimum-jerk transitions
-(10 s^3 - 15 s^4 + 6 s^5) with per-finger timing jitter, plus slow wrist, forearm, arm and body motion and a small
-tremor. Flexion spans the full human range (MCP to ~90 deg, PIP to ~105 deg), so a retargeted Faive hand sweeps most
-of its ranges.
+(10 s^3 - 15 s^4 + 6 s^5) with per-finger timing jitter; each grasp is held for seconds with small re-grasping
+adjustments, plus a 4-9 Hz jitter and slow wrist, forearm, arm and body motion (:class:`MotionTiming`). Flexion
+spans the full human range (MCP to ~90 deg, PIP to ~105 deg), so a retargeted Faive hand sweeps most of its ranges.
+
+Calibrated to real manipulation: after conversion (Faive hand, 50 Hz, actuator space) the motion moves about as far
+in 1 s and as fast as real two-hand manipulation mocap (about 0.10 rad and 0.34 rad/s, :func:`motion_stats`);
+matching two averages keeps it a stand-in, not human data.
 
 The skeleton is a full Rokoko Studio body (``Hips`` ... ``RightHand``, ``RightInHandIndex``, ``RightHandIndex1..3``
 + End Sites; Yrot Xrot Zrot channels, 6 on the root), in centimetres, adult proportions (wrist -> middle tip

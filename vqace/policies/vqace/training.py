@@ -148,7 +148,8 @@ class TrainConfig:
         for name in ("steps", "batch_size", "lr", "lr_step_epochs", "lr_gamma", "eval_every", "checkpoint_every"):
             if getattr(self, name) is None:
                 setattr(self, name, PRESETS[self.preset][name])
-        for name in ("steps", "batch_size", "lr_step_epochs", "log_every", "eval_every", "eval_windows", "keep_checkpoints"):
+        for name in ("steps", "batch_size", "lr_step_epochs", "log_every", "eval_every", "eval_windows",
+                     "keep_checkpoints"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise InputError(f"TrainConfig.{name}: must be a positive integer (got {v!r})")

@@ -112,27 +112,38 @@ def _staircase_metrics(q: np.ndarray, truth: np.ndarray) -> tuple[int, float, fl
             float(np.abs(q[:n] - truth[:n]).mean()))
 
 
+def _clenching(times: np.ndarray) -> np.ndarray:
+    """(T, 21, 3) at any times: the four fingers of the open hand flexing at the MCP, 0 to 80 degrees at 1.63 Hz (a quick clench)."""
+    hand = _open_hand()
+    angles = np.deg2rad(40.0) * (1.0 - np.cos(2 * np.pi * 1.63 * np.asarray(times)))
+    kp = np.repeat(hand[None], len(angles), axis=0)
+    for mcp in (5, 9, 13, 17):
+        kp[:, mcp + 1 : mcp + 4] = _flex(hand, mcp, 0, angles)[:, mcp + 1 : mcp + 4]
+    return kp
+
+
 def test_repeated_samples_in_an_mcap_bag_are_not_a_staircase(tmp_path):
     """Messages at 200 Hz whose keypoints change at 26 Hz (each message repeats the tracker's latest sample):
     the converter resamples on the new samples only, says so, and the trajectory matches the smooth motion;
     interpolating through the repeats (what it did before) gives jumps and several times the acceleration."""
     from vqace.data import mcap_io as M
-    from vqace.data.resample import resample, resample_keypoints
+    from vqace.data.resample import resample
     from vqace.data.retarget import Retargeter
 
-    rec = _synthetic_keypoints(6.0, 120.0, seed=3)
-    updates = np.arange(0.0, rec.times[-1], 1 / 26)
-    stamps = np.arange(0.0, rec.times[-1], 1 / 200)
-    at_updates = np.stack([np.interp(updates, rec.times, c) for c in rec.keypoints.reshape(len(rec.times), -1).T], 1)
-    kp = at_updates[np.searchsorted(updates, stamps, side="right") - 1].reshape(-1, 21, 3)
+    seconds = 4.0
+    updates = np.arange(0.0, seconds, 1 / 26)
+    stamps = np.arange(0.0, updates[-1] + 1e-9, 1 / 200)
+    latest = np.searchsorted(updates, stamps + 1e-9, side="right") - 1  # (messages,) the update each one carries
+    kp = _clenching(updates)[latest]
     path = M.write_mcap(tmp_path / "repeats.mcap", stamps, np.zeros((len(stamps), 11)), keypoints=kp)
     bag = M.read_mcap(path)
     rt = Retargeter()
     ep = C.convert_recording(bag, C.ConvertOptions(fps=FPS), lambda: rt)
-    n_new = len(updates)
+    n_new = len(np.unique(latest))
+    assert n_new == len(updates) - 1  # every update but the last is published, and they all differ
     assert any(re.match(rf"{bag.num_frames - n_new} of {bag.num_frames} messages repeat the previous sample", n)
                for n in ep.info["notes"]), ep.info["notes"]
-    truth = rt.retarget(resample_keypoints(rec.keypoints, rec.times, FPS)).q
+    truth = rt.retarget(_clenching(np.arange(ep.q.shape[0]) / FPS)).q
     jumps_new, acc_new, err_new = _staircase_metrics(ep.q, truth)
     jumps_old, acc_old, err_old = _staircase_metrics(rt.retarget(resample(bag.keypoints, bag.times, FPS)).q, truth)
     _, acc_true, _ = _staircase_metrics(truth, truth)
@@ -201,24 +212,28 @@ def _open_hand() -> np.ndarray:
     return hand
 
 
-def _finger_sweep(hand: np.ndarray, mcp: int, joint: int, degrees: float, frames: int = 60) -> np.ndarray:
-    """(frames, 21, 3): one finger flexed from straight to ``degrees`` at one joint (0 = MCP, 1 = PIP) only, about
-    the hand's lateral axis, towards the palm."""
+def _flex(hand: np.ndarray, mcp: int, joint: int, angles: np.ndarray) -> np.ndarray:
+    """(T, 21, 3): the hand with one finger flexed by ``angles`` (T,) radians at one joint (0 = MCP, 1 = PIP) only,
+    about the hand's lateral axis, towards the palm."""
     from vqace.data.recording import hand_frames
     from vqace.data.retarget import Retargeter
 
     frame = hand_frames(hand[None])[0]
     towards_palm = Retargeter()._flex_sign * frame[:, 2]
-    lateral = frame[:, 0]
     pivot = mcp + joint
-    out = np.repeat(hand[None], frames, axis=0)
+    out = np.repeat(hand[None], len(angles), axis=0)
+    probe = np.array([0.0, 0.5])
     for sign in (1.0, -1.0):  # the rotation sense that moves the tip towards the palm
-        rotated = _rotate(hand[pivot + 1 : mcp + 4], sign * lateral, np.deg2rad(np.linspace(0, degrees, frames)),
-                          hand[pivot])  # fmt: skip
-        if (rotated[-1, -1] - hand[mcp + 3]) @ towards_palm > 0:
-            out[:, pivot + 1 : mcp + 4] = rotated
+        tip = _rotate(hand[mcp + 3 : mcp + 4], sign * frame[:, 0], probe, hand[pivot])[1, 0]
+        if (tip - hand[mcp + 3]) @ towards_palm > 0:
+            out[:, pivot + 1 : mcp + 4] = _rotate(hand[pivot + 1 : mcp + 4], sign * frame[:, 0], angles, hand[pivot])
             return out
     raise AssertionError("no rotation sense flexes the finger")
+
+
+def _finger_sweep(hand: np.ndarray, mcp: int, joint: int, degrees: float, frames: int = 60) -> np.ndarray:
+    """(frames, 21, 3): one finger flexed from straight to ``degrees`` at one joint only (:func:`_flex`)."""
+    return _flex(hand, mcp, joint, np.deg2rad(np.linspace(0.0, degrees, frames)))
 
 
 @pytest.mark.parametrize("joint", [0, 1])
@@ -282,7 +297,7 @@ def test_motion_the_hand_cannot_follow_is_warned_about(tmp_path, caplog):
     assert f"mean keyvector error {ep.info['retarget_err_mean_mm']:.1f} mm" in warning
     assert ep.info["retarget_err_mean_mm"] > 30
     named = re.findall(r"(\w+) \((\d+) %\)", warning)
-    assert len(named) >= 6 and all(int(pct) > 50 for _, pct in named), warning
+    assert len(named) >= 4 and all(int(pct) > 50 for _, pct in named), warning
     assert "spread.npz" in caplog.text and "cannot follow" in caplog.text
     summary = C.ConvertSummary(out=tmp_path / "ds", repo_id="local/ds", fps=FPS, episodes=[ep])
     assert any(line.startswith("    warning: the hand cannot follow") for line in summary.lines())

@@ -122,10 +122,30 @@ def _clenching(times: np.ndarray) -> np.ndarray:
     return kp
 
 
-def test_repeated_samples_in_an_mcap_bag_are_not_a_staircase(tmp_path):
-    """Messages at 200 Hz whose keypoints change at 26 Hz (each message repeats the tracker's latest sample):
-    the converter resamples on the new samples only, says so, and the trajectory matches the smooth motion;
-    interpolating through the repeats (what it did before) gives jumps and several times the acceleration."""
+def _write_db3(path: Path, stamps: np.ndarray, kp: np.ndarray) -> Path:
+    """A rosbag2 folder (sqlite3 storage) written with ``rosbags``: keypoints as Float32MultiArray on /ingress/mano."""
+    pytest.importorskip("rosbags", reason="rosbags (the .db3 reader's library) is not installed")
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from vqace.data import mcap_io as M
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    msg, layout = store.types[M.FLOAT32_MULTI_ARRAY], store.types["std_msgs/msg/MultiArrayLayout"]
+    with Writer(path, version=8) as w:
+        conn = w.add_connection(M.DEFAULT_TOPIC, M.FLOAT32_MULTI_ARRAY, typestore=store)
+        for t, k in zip(stamps, kp):
+            data = msg(layout=layout(dim=[], data_offset=0), data=k.ravel().astype(np.float32))
+            w.write(conn, int(round(t * 1e9)) + 10**18, store.serialize_cdr(data, M.FLOAT32_MULTI_ARRAY))
+    return path
+
+
+@pytest.mark.parametrize("container", ["mcap", "db3"])
+def test_repeated_samples_in_a_bag_are_not_a_staircase(tmp_path, container):
+    """Messages at 200 Hz whose keypoints change at 26 Hz (each message repeats the tracker's latest sample), in an
+    MCAP file and in a ROS 2 sqlite3 bag written with rosbags: the converter resamples on the new samples only,
+    says so, and the trajectory matches the smooth motion; interpolating through the repeats (what it did before)
+    gives jumps and several times the acceleration."""
     from vqace.data import mcap_io as M
     from vqace.data.resample import resample
     from vqace.data.retarget import Retargeter
@@ -135,8 +155,12 @@ def test_repeated_samples_in_an_mcap_bag_are_not_a_staircase(tmp_path):
     stamps = np.arange(0.0, updates[-1] + 1e-9, 1 / 200)
     latest = np.searchsorted(updates, stamps + 1e-9, side="right") - 1  # (messages,) the update each one carries
     kp = _clenching(updates)[latest]
-    path = M.write_mcap(tmp_path / "repeats.mcap", stamps, np.zeros((len(stamps), 11)), keypoints=kp)
-    bag = M.read_mcap(path)
+    if container == "mcap":
+        path = M.write_mcap(tmp_path / "repeats.mcap", stamps, np.zeros((len(stamps), 11)), keypoints=kp)
+    else:
+        path = _write_db3(tmp_path / "repeats", stamps, kp)
+    bag = C.read_any(path, C.ConvertOptions(fps=FPS))
+    assert bag.num_frames == len(stamps)
     rt = Retargeter()
     ep = C.convert_recording(bag, C.ConvertOptions(fps=FPS), lambda: rt)
     n_new = len(np.unique(latest))

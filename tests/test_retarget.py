@@ -325,10 +325,10 @@ def reference_lbfgsb(
 def _leap(glove_dir, name: str, fps: float = 50.0) -> np.ndarray:
     """A real Leap Motion recording as the converter feeds it to the retargeter (resampled to ``fps``)."""
     bvh = pytest.importorskip("vqace.data.bvh", reason="vqace.data.bvh (the BVH reader) is not in the tree yet")
-    from vqace.data.resample import resample
+    from vqace.data.resample import resample_keypoints
 
     rec = bvh.read_bvh(glove_dir / "leapmotion_jaanga" / f"{name}.bvh")
-    return resample(rec.keypoints, rec.times, fps)
+    return resample_keypoints(rec.keypoints, rec.times, fps)
 
 
 def _check_against_reference(rt: Retargeter, kp: np.ndarray, solvers=(reference_lbfgsb,)) -> tuple[float, float]:

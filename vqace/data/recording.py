@@ -114,7 +114,9 @@ class FingerMotion:
 
 
 def _spread(local: np.ndarray) -> float:
-    return float(np.linalg.norm(local - local[:1], axis=-1).max()) if local.shape[0] else 0.0
+    """Largest distance of any point from its place in the first frame (frames with NaN points ignored)."""
+    d = np.linalg.norm(local - local[:1], axis=-1)
+    return float(np.nanmax(d)) if np.isfinite(d).any() else 0.0
 
 
 def finger_motion(keypoints: np.ndarray) -> FingerMotion:

@@ -114,6 +114,7 @@ def main(argv=None) -> int:
         "iteration_ratio_latent": round(statistics.median(a / b for a, b in zip(*res["latent"])), 4),
         "latent_vs_spline": round(statistics.median(res["latent"][0]) / statistics.median(res["spline"][0]), 4),
         "latent_decoded_rows_per_iteration": round(latent.decoded_rows / max(1, latent.iterations), 2),
+        "latent_decode_ms_per_iteration": round(latent.decode_ms / max(1, latent.iterations), 2),
     }
     spline.close()
     latent.close()

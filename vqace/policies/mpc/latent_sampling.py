@@ -30,6 +30,7 @@ alternative ``reanchor`` re-decodes the tokens from the current ``q_t`` every it
 from __future__ import annotations
 
 import logging
+import time
 
 import numpy as np
 import torch
@@ -131,6 +132,7 @@ class LatentSampling(SamplingPlanner):
         self.out_keys = self.out_keys + [K.MPC_TOKENS if self.discrete else K.MPC_LATENTS]
         self.decode_calls = 0  # batched decodes run
         self.decoded_rows = 0  # token sequences decoded
+        self.decode_ms = 0.0  # wall time spent decoding
 
     # ------------------------------------------------------------------ tokenizer access
     def _decode(self, q: np.ndarray, z: np.ndarray, start: int) -> np.ndarray:
@@ -138,11 +140,13 @@ class LatentSampling(SamplingPlanner):
         -> actions ``(B, n - start, 11)`` of the chunk window ``[start, n)``."""
         self.decode_calls += 1
         self.decoded_rows += len(z)
+        begin = time.perf_counter()
         qt = torch.as_tensor(q, dtype=torch.float32)
         zt = torch.as_tensor(z) if self.discrete else torch.as_tensor(z, dtype=torch.float32)
         with torch.no_grad():
-            out = self.tokenizer.decode(qt, zt, start_step=int(start))
-        return out.double().numpy()
+            out = self.tokenizer.decode(qt, zt, start_step=int(start)).double().numpy()
+        self.decode_ms += (time.perf_counter() - begin) * 1e3
+        return out
 
     def _encode(self, q: np.ndarray, chunk: np.ndarray) -> np.ndarray:
         """Tokens ``(B, m)`` (or latent means ``(B, m, D)``) of chunks ``(B, n, 11)`` from ``q`` ``(B, 11)``."""

@@ -56,11 +56,14 @@ class VQACEConfig:
         conditional: Condition encoder and decoder on q_t. ``False`` is the paper's unconditional ablation.
         encoder_causal: Time-causal encoder; then latent k gets time k * n / m in both encoder and decoder.
         decoder_causal: Time-causal decoder: output step t never depends on inputs of later steps.
-        position_scheme: ``"every_layer"``: the VQ-ACE authors' (DETR-style) transformer: position embeddings
-            (the actions' sinusoidal PE in the encoder, the 5 learned latent PEs in the decoder) are added to the
-            queries and keys of every attention layer, values carry content only, and every learned token (encoder
-            queries, latent PEs, decoder step queries) starts at N(0, 1). ``"input"``: positions are added once to
-            the input tokens (vqace before 2026-12-17; a ``config.json`` without this field loads as ``"input"``).
+        position_scheme: ``"input"`` (default): positions are added once to the input tokens (a ``config.json``
+            without this field loads as ``"input"``). ``"every_layer"``: the VQ-ACE authors' (DETR-style)
+            transformer: position embeddings (the actions' sinusoidal PE in the encoder, the 5 learned latent PEs
+            in the decoder) are added to the queries and keys of every attention layer, values carry content only,
+            and every learned token (encoder queries, latent PEs, decoder step queries) starts at N(0, 1). Over 3
+            seeds (small preset, 400 steps, demo data and the 12 Leap BVH clips) ``"input"`` had the lower
+            validation L1 on both and the better short chunk (docs/results.md, "Tokenizer scheme comparisons
+            (issue 9)"); ``"every_layer"`` stays as the authors' configuration, for comparisons with their code.
         decode_residual: Decode chunks relative to q_t: the encoder sees the motion ``(a_i - q_t)`` and the decoder
             outputs ``q_t + residual_scale * delta`` (both in the [-1, 1] normalised units), with the output layer
             zero-initialised, so an untrained tokenizer predicts "hold q_t". Needs ``conditional``. ``False``: the

@@ -3,11 +3,13 @@
     python recipes/train_tokenizer.py                       # small preset on outputs/demo/dataset (made if missing)
     python recipes/train_tokenizer.py --preset paper --device cuda --dataset user/glove_faive
     python recipes/train_tokenizer.py --resume              # continue the newest checkpoint of --output-dir
+    python recipes/train_tokenizer.py --lr 3e-4 --lr-step-epochs 20 --lr-gamma 0.9   # lr x0.9 every 20 epochs
     torchrun --nproc_per_node 2 recipes/train_tokenizer.py  # DDP (gloo on CPU), same outputs
 
 Writes to ``--output-dir``: ``metrics.jsonl`` (train lines every ``--log-every`` steps, validation lines every
 ``--eval-every``), ``split.json`` (the held-out episodes), ``checkpoints/step_*`` (exact resume) and ``model/``
 (``config.json`` + ``model.safetensors`` + model card; ``VQACETokenizer.from_pretrained`` loads it).
+The lr follows a StepLR stepped once per epoch (one pass over the training windows): ``lr * gamma ** (epoch // N)``.
 Defaults live in ``recipes/train_tokenizer.yaml``; ``--config FILE`` reads another YAML of TrainConfig fields,
 and flags given on the command line win over both.
 """

@@ -106,3 +106,19 @@ def test_compute_penalty_executes_the_plan_between_iterations(make):
     td = env.rollout(3, policy=none)
     assert td[K.MPC_REPLANNED].all()  # max(1, round(0)) = 1 step per iteration
     none.close()
+
+
+@pytest.mark.parametrize("make", [spline_planner, latent_planner])
+def test_a_pickled_planner_builds_its_own_planning_model(make):
+    import pickle
+
+    planner = make()
+    env = make_env(TASK, num_envs=1, seed=0, emit_state=True)
+    td = env.reset()
+    copy = pickle.loads(pickle.dumps(planner))  # what a multi-process collector sends to its workers
+    assert copy._planning is None
+    a = planner(td.clone())[K.ACTION]
+    b = copy(td.clone())[K.ACTION]
+    torch.testing.assert_close(a, b)  # same seed, same state: the same plan
+    planner.close()
+    copy.close()

@@ -68,8 +68,7 @@ class SamplingPlanner(TensorDictModuleBase):
     def __init__(self, config: PlannerConfig) -> None:
         super().__init__()
         self.config = config
-        self.env = build_planning_env(config)
-        self.evaluator = OpenLoopEvaluator(self.env, nthread=config.nthread)
+        self._planning: dict | None = None  # the planning model and its evaluator, built in each process
         self.nu = self.env.nu
         self.horizon_steps = config.horizon_steps  # H
         self.dt = 1.0 / config.control_hz
@@ -86,6 +85,30 @@ class SamplingPlanner(TensorDictModuleBase):
         self.iterations = 0  # planning iterations run (all envs of one call count once)
         self.evaluations = 0  # candidate rollouts run
         self.episode_starts = 0  # plans started over (first call and every detected reset)
+
+    # ------------------------------------------------------------------ the planning model
+    def _planning_model(self) -> dict:
+        if self._planning is None:
+            env = build_planning_env(self.config)
+            self._planning = {"env": env, "evaluator": OpenLoopEvaluator(env, nthread=self.config.nthread)}
+        return self._planning
+
+    @property
+    def env(self):
+        """The planner's own model of the task (one env; never the env it drives)."""
+        return self._planning_model()["env"]
+
+    @property
+    def evaluator(self) -> OpenLoopEvaluator:
+        """The batched open-loop evaluator on :attr:`env`."""
+        return self._planning_model()["evaluator"]
+
+    def __getstate__(self) -> dict:
+        # MuJoCo's batch and thread pool do not pickle: a copy sent to another process (a multi-process collector's
+        # worker) builds its own planning model from the config on first use
+        state = self.__dict__.copy()
+        state["_planning"] = None
+        return state
 
     # ------------------------------------------------------------------ subclass hooks
     def _allocate(self, n: int) -> None:
@@ -198,6 +221,8 @@ class SamplingPlanner(TensorDictModuleBase):
         return tensordict
 
     def close(self) -> None:
-        """Stop the rollout threads and close the planning model."""
-        self.evaluator.close()
-        self.env.close(raise_if_closed=False)
+        """Stop the rollout threads and close the planning model (a later call builds them again)."""
+        if self._planning is not None:
+            self._planning["evaluator"].close()
+            self._planning["env"].close(raise_if_closed=False)
+            self._planning = None

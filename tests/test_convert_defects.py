@@ -80,13 +80,18 @@ def test_small_real_finger_motion_still_counts_as_moving():
     assert not finger_motion(pose).static
 
 
-def test_every_real_recording_but_the_suit_converts(glove_dir):
-    """Default flags: every file in ../shared/data/glove reads (static check passed), except the suit recording."""
+#: Leap Motion JSON clips quick enough to read in the default run (the others take 1-7 s each to decompress).
+QUICK_LEAPJS = ("wave.json.lz", "gun.json.lz", "finger-tap-54fps.json.lz")
+
+
+def _check_real_recordings_convert(glove_dir: Path, quick: bool) -> None:
     from vqace.data.convert import ConvertOptions, collect_inputs, read_any
 
     opts = ConvertOptions()
     seen = 0
     for path in collect_inputs([glove_dir]):
+        if quick and path.parent.name == "leapmotion_leapjs" and path.name not in QUICK_LEAPJS:
+            continue
         if path.name == "jesse_dance.bvh":
             with pytest.raises(BVHError, match="fingers do not move"):
                 read_any(path, opts)
@@ -94,7 +99,19 @@ def test_every_real_recording_but_the_suit_converts(glove_dir):
         rec = read_any(path, opts)
         assert rec.keypoints is not None and not finger_motion(rec.keypoints).static, path
         seen += 1
-    assert seen >= 12
+    assert seen >= (12 + len(QUICK_LEAPJS) if quick else 25), seen
+
+
+def test_real_recordings_convert_but_the_suit(glove_dir):
+    """Default flags: the jaanga BVH clips and three leapjs clips (the leapjs clips' smallest finger motion is about
+    3 degrees) pass the static check; the suit recording does not."""
+    _check_real_recordings_convert(glove_dir, quick=True)
+
+
+@pytest.mark.slow
+def test_every_real_recording_but_the_suit_converts(glove_dir):
+    """Default flags: every file in ../shared/data/glove reads (static check passed), except the suit recording."""
+    _check_real_recordings_convert(glove_dir, quick=False)
 
 
 # ------------------------------------------------------------------------------------------- 2. repeated samples

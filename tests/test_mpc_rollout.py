@@ -122,3 +122,17 @@ def test_a_pickled_planner_builds_its_own_planning_model(make):
     torch.testing.assert_close(a, b)  # same seed, same state: the same plan
     planner.close()
     copy.close()
+
+
+@pytest.mark.slow  # starts two worker processes: about 30 s here
+def test_multi_process_collector():
+    import functools
+
+    from torchrl.collectors import MultiSyncCollector
+
+    make = functools.partial(make_env, TASK, num_envs=1, seed=0, emit_state=True, max_episode_steps=4)
+    collector = MultiSyncCollector([make, make], spline_planner(), frames_per_batch=8, total_frames=16)
+    batches = list(collector)
+    collector.shutdown()
+    assert len(batches) == 2 and all(torch.isfinite(b[K.ACTION]).all() for b in batches)
+    assert all((b[K.MPC_PLANNING_MS] > 0).all() for b in batches)

@@ -77,3 +77,10 @@ def test_dataset_of_the_executed_episodes(recipe, capsys, tmp_path):
     assert frame["observation.state"].shape == (14,) and frame["mpc.tokens"].shape == (5,)
     assert json.loads((root / "meta" / "vqace.json").read_text())["planner"] == "latent"
     assert not (tmp_path / "runs.partial").exists()
+
+
+def test_video_of_the_first_seed(recipe, capsys, tmp_path):
+    video = tmp_path / "run.mp4"
+    assert recipe.main(TINY + ["--planner", "spline", "--seeds", "0", "1", "--no-hold", "--video", str(video)]) == 0
+    assert last_json(capsys)["video"] == str(video)
+    assert video.stat().st_size > 1000 and not list(tmp_path.glob("*.partial*"))

@@ -271,6 +271,11 @@ def main(argv=None) -> int:
     if steps < 1:
         raise InputError(f"--seconds: {args.seconds} s is shorter than one control step")
     metric_name, metric = METRICS.get(args.task, ("none", None))
+    if metric is not None:
+        try:
+            metric(planner.env)
+        except (AttributeError, KeyError) as exc:  # an env version without the quantity: report none
+            metric_name, metric = f"unavailable ({exc})", None
     runs = {"planner": [], "hold": []}
     total = steps * len(args.seeds) * (1 if args.no_hold else 2)
     frames = [] if args.video else None

@@ -18,7 +18,8 @@ keypoints, one BLAS thread: frames/s wall clock and CPU).
 
 Each stage is timed ``--repeats`` times (best kept), with one BLAS thread unless ``OPENBLAS_NUM_THREADS`` is set;
 the machine is shared, so ratios within one run are what to compare, and ``cpu_seconds`` shows how much of each
-wall time the process actually ran. Usage: ``.venv/bin/python bench/convert.py [--minutes 10] [--repeats 1] [--hand-seconds 20]``.
+wall time the process actually ran. Usage:
+``.venv/bin/python bench/convert.py [--minutes 10] [--repeats 1] [--hand-seconds 20] [--retarget-speed]``.
 """
 
 from __future__ import annotations

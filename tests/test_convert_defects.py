@@ -130,7 +130,8 @@ def _staircase_metrics(q: np.ndarray, truth: np.ndarray) -> tuple[int, float, fl
 
 
 def _clenching(times: np.ndarray) -> np.ndarray:
-    """(T, 21, 3) at any times: the four fingers of the open hand flexing at the MCP, 0 to 80 degrees at 1.63 Hz (a quick clench)."""
+    """(T, 21, 3) at any times: the four fingers of the open hand flexing at the MCP, 0 to 80 degrees at 1.63 Hz
+    (a quick clench)."""
     hand = _open_hand()
     angles = np.deg2rad(40.0) * (1.0 - np.cos(2 * np.pi * 1.63 * np.asarray(times)))
     kp = np.repeat(hand[None], len(angles), axis=0)

@@ -388,7 +388,8 @@ def _bench_convert():
     import importlib.util
     from pathlib import Path
 
-    spec = importlib.util.spec_from_file_location("vqace_bench_convert", Path(__file__).parents[1] / "bench" / "convert.py")
+    path = Path(__file__).parents[1] / "bench" / "convert.py"
+    spec = importlib.util.spec_from_file_location("vqace_bench_convert", path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod

@@ -366,7 +366,8 @@ class Retargeter:
             seg = np.diff(kp[:, [_WRIST, mcp, mcp + 1, mcp + 2]], axis=1)  # (T, 3, 3): metacarpal, proximal, middle
             local = np.einsum("tji,tsj->tsi", frame, seg)  # hand frame: lateral, forward, normal
             a, b = local[:, :-1], local[:, 1:]  # (T, 2, 3) into and out of MCP and PIP
-            flex = np.arctan2(a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1], a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2])
+            cross = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]  # rotation about the lateral axis, y-z plane
+            flex = np.arctan2(cross, a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2])
             cols = [J.JOINT_NAMES.index(f"root2{finger}_pp"), J.JOINT_NAMES.index(f"{finger}_pp2mp")]
             out[:, cols] = np.clip(self._flex_sign * flex / J.TOTAL_ANGLE_FACTOR[cols], self.low[cols], self.high[cols])
         return out

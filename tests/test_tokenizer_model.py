@@ -178,14 +178,14 @@ def test_noncausal_decoder_is_not_causal(scheme):
 
 @pytest.mark.parametrize("scheme", SCHEMES)
 def test_causal_encoder_latent_times(scheme):
-    """Encoder causal: latent k (time k*n/m) ignores later actions, and decoder step t ignores latents after t."""
+    """Encoder causal: latent k sees steps < 10(k+1) only, and decoder step t only the latents with 10k <= t."""
     m = tiny(encoder_causal=True, position_scheme=scheme).eval()
     q, a = synthetic(3, m.config)
     z0 = m._encode_latents(m.normalize(q), m.normalize(a))
     a2 = a.clone()
-    a2[:, 21:] += 0.3  # steps after t(2) = 20
+    a2[:, 30:] += 0.3  # the segments of tokens 3 and 4
     z1 = m._encode_latents(m.normalize(q), m.normalize(a2))
-    assert torch.allclose(z1[:, :3], z0[:, :3], atol=1e-6)  # latents at times 0, 10, 20
+    assert torch.allclose(z1[:, :3], z0[:, :3], atol=1e-6)  # latents of steps 0-9, 10-19, 20-29
     assert (z1[:, 3:] - z0[:, 3:]).abs().max() > 1e-4
     z = torch.randn(3, 5, m.config.latent_dim)
     out = m.decode_latents(q, z)
@@ -193,6 +193,12 @@ def test_causal_encoder_latent_times(scheme):
     out2 = m.decode_latents(q, z)
     assert torch.allclose(out2[:, :30], out[:, :30], atol=1e-6)
     assert (out2[:, 30:] - out[:, 30:]).abs().max() > 1e-4
+    a3 = a.clone()
+    a3[:, 9] += 0.3  # the last step of token 0's segment
+    z3 = m._encode_latents(m.normalize(q), m.normalize(a3))
+    assert (z3[:, 0] - z0[:, 0]).abs().max() > 1e-4
+    idx = torch.randint(0, 4, (3, 5), generator=torch.Generator().manual_seed(0))
+    assert torch.allclose(m.decode_short(q, idx[:, 0]), m.decode(q, idx)[:, :10], atol=1e-6)  # token 0 only
 
 
 def test_time_mask_rule():

@@ -54,7 +54,9 @@ class VQACEConfig:
         ema_decay: Decay of the EMA codebook statistics.
         dead_code_steps: A code unused for this many updates is replaced by the batch input farthest from its code.
         conditional: Condition encoder and decoder on q_t. ``False`` is the paper's unconditional ablation.
-        encoder_causal: Time-causal encoder; then latent k gets time k * n / m in both encoder and decoder.
+        encoder_causal: Time-causal encoder: token k stands for steps [k n/m, (k+1) n/m) of the chunk; latent k
+            sees the steps up to its segment's end in the encoder, and decoder step t sees the latents whose
+            segment began at or before t (so the first n/m steps depend on token 0 only).
         decoder_causal: Time-causal decoder: output step t never depends on inputs of later steps.
         position_scheme: ``"input"`` (default): positions are added once to the input tokens (a ``config.json``
             without this field loads as ``"input"``). ``"every_layer"``: the VQ-ACE authors' (DETR-style)

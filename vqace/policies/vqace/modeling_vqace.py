@@ -4,8 +4,8 @@ Encoder input ``[Linear(q_t), Linear(a_i) + sinusoidal PE (n steps), m learned q
 -> Linear -> latents z (m, D). The bottleneck (EMA VQ by default, see :mod:`.quantizers`) maps each z_k to one of K
 codes. Decoder input ``[Linear(q_t), Linear(z_k) + learned PE (m), n learned query tokens]``; the n query outputs ->
 Linear -> actions. Both stacks are post-norm ReLU ``nn.TransformerEncoderLayer``s with a *time-based* mask: every
-token has a time (q_t: -1, step i: i, latent k: k*n/m if the encoder is causal else 0) and token i may not attend
-token j when t_i < t_j. Inputs are min/max-normalised to [-1, 1] inside; the loss is L1 in radians.
+token has a time (q_t: -1, step i: i, latent k: 0, or with a causal encoder the end of its segment
+[k n/m, (k+1) n/m) in the encoder and its start in the decoder) and token i may not attend token j when t_i < t_j. Inputs are min/max-normalised to [-1, 1] inside; the loss is L1 in radians.
 
 Because the causal decoder's first ``s + w`` outputs never depend on later query tokens, a window decode runs the
 stack on ``s + w`` queries only, which is what MPC time-shifting and the short RL chunk use.
@@ -122,10 +122,18 @@ class VQACETokenizer(nn.Module, PyTorchModelHubMixin, library_name="vqace", lice
 
         # token times and the additive masks they imply (float, so the layers do not re-convert them per call)
         qt = [-1.0] * n_q
-        lat_t = [k * n / m for k in range(m)] if cfg.encoder_causal else [0.0] * m
         steps = [float(i) for i in range(n)]
-        enc_times = torch.tensor(qt + steps + lat_t)
-        dec_times = torch.tensor(qt + lat_t + steps)
+        if cfg.encoder_causal:
+            # token k stands for its segment of the chunk, steps [k n/m, (k+1) n/m): in the encoder latent k sees
+            # every step before the segment's end, in the decoder a step sees the latents whose segment has begun
+            # (so the first n/m steps depend on token 0 only: the RL short chunk, MPC shifts by token periods)
+            seg = n / m
+            enc_lat_t = [(k + 1) * seg - 1e-3 for k in range(m)]
+            dec_lat_t = [k * seg for k in range(m)]
+        else:
+            enc_lat_t = dec_lat_t = [0.0] * m
+        enc_times = torch.tensor(qt + steps + enc_lat_t)
+        dec_times = torch.tensor(qt + dec_lat_t + steps)
         self._n_prefix = len(qt) + m  # decoder tokens before the output queries
         self.register_buffer("enc_mask", time_mask(enc_times) if cfg.encoder_causal else None, persistent=False)
         self.register_buffer("dec_mask", time_mask(dec_times) if cfg.decoder_causal else None, persistent=False)

@@ -1,7 +1,8 @@
-"""``vqace-convert-glove``: glove recordings (BVH, MCAP) -> a LeRobot dataset of 11-DoF hand trajectories.
+"""``vqace-convert-glove``: hand recordings (BVH, Leap JSON, keypoint .npz, MCAP, ROS 2 .db3) -> a LeRobot dataset.
 
-Each input file becomes one episode: read (21 MANO keypoints, or joint states), resample to ``--fps`` (linear
-interpolation of keypoint positions, never of Euler angles), retarget to the hand's 11 actuated joints (keypoint
+Each input file becomes one episode: read (21 MANO keypoints, or joint states), drop samples that repeat the
+previous one, resample to ``--fps`` (keypoints interpolated in the wrist frame, the wrist rotation by slerp, never
+Euler angles), retarget to the hand's 11 actuated joints (keypoint
 inputs only), write with lerobot. Everything is read and retargeted before anything is written; the dataset is
 written to a temporary folder beside ``--out`` and renamed at the end, so a failure leaves no output behind.
 
@@ -327,7 +328,7 @@ def _resample(rec: Recording, values: np.ndarray, fps: int, notes: list[str] | N
 
 def convert_recording(rec: Recording, opts: ConvertOptions, retargeter_factory: Callable[[], Any]) -> Episode:
     """Resample one recording to ``opts.fps`` and retarget it (keypoint inputs) into an :class:`Episode`."""
-    task = opts.task or rec.source.stem
+    task = opts.task or recording_stem(rec.source)
     info: dict[str, Any] = {"hand": rec.hand, "convention": rec.convention, "notes": list(rec.notes)}
     if rec.keypoints is not None:
         from vqace.data import retarget as R
@@ -407,9 +408,10 @@ def _unique_stems(paths: Sequence[Path]) -> list[str]:
     counts: dict[str, int] = {}
     names = []
     for p in paths:
-        n = counts.get(p.stem, 0)
-        counts[p.stem] = n + 1
-        names.append(p.stem if n == 0 else f"{p.stem}-{n}")
+        stem = recording_stem(p)
+        n = counts.get(stem, 0)
+        counts[stem] = n + 1
+        names.append(stem if n == 0 else f"{stem}-{n}")
     return names
 
 

@@ -77,3 +77,38 @@ def test_eval_reuses_a_checkpoint_and_its_split(synthetic_dataset, tmp_path):
                               str(run.model_dir), "--vae-checkpoint", str(other.model_dir), "--skip-variants",
                               "VQ-ACE unconditional", "VQ-ACE per-token codebooks"])
     assert rc == 2  # a variant scored on other held-out episodes would not be comparable
+
+
+def test_eval_over_seeds_on_named_held_out_files(synthetic_dataset, tmp_path):
+    """--seeds trains one model per seed and reports mean ± std; --val-sources holds out the named files."""
+    import shutil
+
+    from vqace import keys as K
+
+    ds = tmp_path / "ds"
+    shutil.copytree(synthetic_dataset, ds)
+    record = json.loads((ds / K.COMPAT_FILE).read_text())
+    record["episodes"] = [{"source": f"/data/rec{e}.bvh", "task": "t", "frames": 1} for e in range(4)]
+    (ds / K.COMPAT_FILE).write_text(json.dumps(record))
+    out = tmp_path / "eval"
+    rc = eval_tokenizer.main(["--dataset", str(ds), "--output-dir", str(out), "--preset", "tiny", "--steps", "8",
+                              "--seeds", "0", "1", "--val-sources", "rec1.bvh", "rec3.bvh", "--skip-variants",
+                              "VQ-ACE unconditional", "VQ-ACE per-token codebooks", "VQ-ACE continuous (VAE)",
+                              "--plot-seconds", "1"])
+    assert rc == 0
+    res = json.loads((out / "results.json").read_text())
+    assert res["split"] == {"train": [0, 2], "val": [1, 3]} and res["seeds"] == [0, 1]
+    rows = {r["method"]: r for r in res["rows"]}
+    vq = rows["VQ-ACE"]
+    assert [p["seed"] for p in vq["per_seed"]] == [0, 1]
+    l1s = torch.tensor([p["l1"] for p in vq["per_seed"]], dtype=torch.float64)
+    assert vq["l1"] == pytest.approx(float(l1s.mean())) and vq["l1_std"] == pytest.approx(float(l1s.std()))
+    assert l1s[0] != l1s[1]  # two seeds, two models
+    assert (out / "models" / "vqace_s0").is_dir() and (out / "models" / "vqace_s1").is_dir()
+    assert rows["hold q_t"]["ratio_to_hold"] == pytest.approx(1.0) and rows["hold q_t"]["l1_std"] == 0.0
+    assert vq["ratio_to_hold"] == pytest.approx(float((l1s / res["hold_l1"]).mean()))
+    assert " ± " in (out / "results.md").read_text()
+    # a named file that is not in the dataset, and a checkpoint with several seeds, are refused
+    assert eval_tokenizer.main(["--dataset", str(ds), "--output-dir", str(out), "--val-sources", "nope.bvh"]) == 2
+    assert eval_tokenizer.main(["--dataset", str(ds), "--output-dir", str(out), "--seeds", "0", "1",
+                                "--checkpoint", str(out / "models" / "vqace_s0" / "model")]) == 2

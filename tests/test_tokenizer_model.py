@@ -596,3 +596,25 @@ def test_docs_snippets_run():
     assert torch.allclose(ns["window"], ns["recon"][:, 10:30], atol=1e-5)
     exec(compile(blocks[1], "docs/tokenizer.md#torchrl", "exec"), ns)
     assert ns["td"][keys.DECODED].shape == (8, 50, 11)
+
+
+@pytest.mark.parametrize("model", [{"position_scheme": "every_layer", "dropout": 0.1},
+                                   {"decode_residual": True, "dropout": 0.1}], ids=["every_layer", "residual"])
+def test_scheme_options_resume_exactly(synthetic_dataset, tmp_path, model):
+    """The position scheme and residual decoding travel through checkpoints: 8 steps straight == 4 (interrupted at
+    6) + resume, same losses and weights, and the saved model keeps the option."""
+    from safetensors.torch import load_file
+
+    from vqace.policies.vqace.data import load_frames
+    from vqace.policies.vqace.training import TrainConfig, train
+
+    table = load_frames(synthetic_dataset)
+    common = dict(dataset=table.source, preset="tiny", steps=8, batch_size=64, log_every=1, eval_every=8,
+                  checkpoint_every=4, model=model, seed=1)
+    a = train(TrainConfig(output_dir=str(tmp_path / "a"), **common), table=table)
+    train(TrainConfig(output_dir=str(tmp_path / "b"), **common), table=table, stop_after=6)
+    b = train(TrainConfig(output_dir=str(tmp_path / "b"), resume=True, **common), table=table)
+    wa, wb = load_file(str(a.model_dir / "model.safetensors")), load_file(str(b.model_dir / "model.safetensors"))
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+    loaded = VQACETokenizer.from_pretrained(b.model_dir)
+    assert all(getattr(loaded.config, k) == v for k, v in model.items())

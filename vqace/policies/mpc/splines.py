@@ -102,7 +102,7 @@ def interpolation_matrix(times: np.ndarray, query: np.ndarray, kind: str) -> np.
 
 
 def interpolate(times: np.ndarray, knots: np.ndarray, query: np.ndarray, kind: str) -> np.ndarray:
-    """Splines ``knots`` ``(..., P, D)`` at knot ``times`` ``(P,)``, evaluated at ``query`` ``(T,)``: ``(..., T, D)``."""
+    """Splines ``knots`` ``(..., P, D)`` at knot ``times`` ``(P,)`` evaluated at ``query`` ``(T,)``: ``(..., T, D)``."""
     knots = np.asarray(knots, dtype=np.float64)
     if knots.ndim < 2 or knots.shape[-2] != len(times):
         raise InputError(f"knots: expected (..., {len(times)}, D), got {knots.shape}")

@@ -69,7 +69,7 @@ def test_reward_is_minus_cost_plus_bonus(env):
     td = env.reset()
     td = env.rand_step(td)["next"]
     terms = td[K.COST_TERMS]
-    cost = sum(w * terms[name] for name, w in env.COST_WEIGHTS.items())
+    cost = sum(w * terms[name] for name, w in env.cost_weights.items())
     torch.testing.assert_close(td[K.COST], cost, rtol=1e-5, atol=1e-5)
     expected = -td[K.COST] + env.SUCCESS_BONUS * td[K.SUCCESS].float()
     torch.testing.assert_close(td[K.REWARD], expected, rtol=1e-5, atol=1e-5)

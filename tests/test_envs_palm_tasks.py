@@ -41,14 +41,64 @@ def test_ball_rolling_drop_terminates():
     assert td[K.TERMINATED].all() and td[K.DONE].all()
 
 
-def test_ball_rolling_spinning_ball_succeeds():
-    """A ball at the target spinning at the target rate about +x fires success (and not otherwise)."""
-    env = make_env("ball_rolling", num_envs=2, seed=0)
-    env.reset()
-    env.qvel[0, env._obj_dadr + 3 : env._obj_dadr + 6] = [env.spin_rate, 0.0, 0.0]
+def test_ball_rolling_reference_turns_about_x_and_success_tracks_it():
+    """The goal's reference orientation turns by rate * dt about world x every step; a ball turned with it
+    succeeds, one left behind by more than the tolerance does not; the orientation term is 0.5 * angle^2."""
+    env = make_env("ball_rolling", num_envs=2, seed=0, spin_rate=1.5)
+    td = env.reset()
+    np.testing.assert_allclose(td[K.GOAL][:, 3:7].numpy(), [[1, 0, 0, 0]] * 2, atol=1e-7)
+    steps = 20
+    act = torch.as_tensor(env.u_neutral, dtype=torch.float32).expand(2, -1)
+    for _ in range(steps):
+        td = env.step(TensorDict({K.ACTION: act}, batch_size=[2]))["next"]
+    angle = 1.5 * steps * env.dt
+    np.testing.assert_allclose(env.goal[:, 3:7], [[np.cos(angle / 2), np.sin(angle / 2), 0, 0]] * 2, atol=1e-9)
+    np.testing.assert_allclose(td[K.GOAL].numpy(), env.goal, atol=1e-6)
+    assert not td[K.SUCCESS].any()  # held still for 0.4 s: the reference is 0.6 rad ahead
+    # turn ball 0 onto the reference, ball 1 to 0.5 rad behind it
+    behind = np.array([np.cos(0.25), -np.sin(0.25), 0.0, 0.0])
+    from vqace.envs.base import quat_mul
+
+    env.qpos[0, env._obj_qadr + 3 : env._obj_qadr + 7] = env.goal[0, 3:7]
+    env.qpos[1, env._obj_qadr + 3 : env._obj_qadr + 7] = quat_mul(behind, env.goal[1, 3:7])
     env.batch.forward(None, stage=mujoco.mjtStage.mjSTAGE_VEL)
-    td = env.current_observation()
-    assert td[K.SUCCESS][:, 0].tolist() == [True, False]
+    obs = env.current_observation()
+    assert obs[K.SUCCESS][:, 0].tolist() == [True, False]
+    np.testing.assert_allclose(obs[K.COST_TERMS]["orientation"][:, 0].numpy(), [0.0, 0.5 * 0.5**2], atol=1e-5)
+
+
+def test_ball_rolling_neutral_pose_ball_touches_fingers():
+    """In the neutral pose the ball rests against finger geoms (the middle and ring fingers' proximal phalanges),
+    not only on the palm."""
+    env = make_env("ball_rolling", num_envs=1, seed=0)
+    m = env.model
+    d = mujoco.MjData(m)
+    d.qpos[:] = env.neutral_qpos
+    d.ctrl[:] = env.u_neutral
+    mujoco.mj_forward(m, d)
+    ball = m.geom("ball").id
+    hand_bodies = {m.body(b).name for b in range(m.nbody) if m.body(b).name not in ("world", "ball")}
+    touching = set()
+    for c in d.contact[: d.ncon]:
+        if ball in (c.geom1, c.geom2):
+            other = c.geom2 if c.geom1 == ball else c.geom1
+            touching.add(m.body(m.geom_bodyid[other]).name)
+    fingers = {b for b in touching if b in hand_bodies and b not in ("palm", "root")}
+    assert len(fingers) >= 2, touching
+
+
+def test_ball_rolling_wrist_does_not_sag():
+    """The hand's weight does not pull the wrist off its command (the hand is gravity-compensated): after 2 s at
+    the neutral command and at a zero wrist command the wrist joints are within 5 mrad of their targets."""
+    env = make_env("ball_rolling", num_envs=2, seed=0)
+    zero = env.u_neutral.copy()
+    zero[11:] = 0.0
+    td = env.reset()
+    act = torch.as_tensor(np.stack([env.u_neutral, zero]), dtype=torch.float32)
+    for _ in range(int(2.0 / env.dt)):
+        td = env.step(TensorDict({K.ACTION: act}, batch_size=[2]))["next"]
+    err = env.qpos[:, env._wrist_qadr] - act[:, 11:].numpy()
+    assert np.abs(err).max() < 5e-3, err
 
 
 def test_cube_reorientation_neutral_hand_holds_cube():
@@ -74,7 +124,8 @@ def test_cube_reorientation_cube_at_goal_succeeds_and_gets_new_goal():
     env.batch.forward(None, stage=mujoco.mjtStage.mjSTAGE_VEL)
     obs = env.current_observation()
     assert obs[K.SUCCESS][:, 0].tolist() == [True, False, False]
-    np.testing.assert_allclose(obs[K.COST_TERMS]["orientation"][:2, 0].numpy(), [0.0, 0.2], atol=1e-4)
+    # the orientation term is MJPC's quadratic norm of subQuat: 0.5 * angle^2
+    np.testing.assert_allclose(obs[K.COST_TERMS]["orientation"][:2, 0].numpy(), [0.0, 0.5 * 0.2**2], atol=1e-5)
     # a step from there fires success, counts it and draws a new goal for env 0 only
     td = env.step(TensorDict({K.ACTION: torch.as_tensor(env.u_neutral, dtype=torch.float32).expand(3, -1)},
                              batch_size=[3]))["next"]

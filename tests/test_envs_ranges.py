@@ -9,8 +9,9 @@ import pytest
 
 import vqace.envs  # noqa: F401  (imports before mujoco's GL context, see vqace/envs/__init__.py)
 from vqace.envs import make_env
+from vqace.envs.registry import TASKS as REGISTERED
 
-TASKS = ["ball_rolling", "cube_reorientation", "object_picking", "cube_stacking"]
+TASKS = sorted(REGISTERED)
 
 
 @pytest.mark.parametrize("task", TASKS)

@@ -16,7 +16,8 @@ from vqace.errors import InputError
 
 
 def _reference(env, state: np.ndarray, controls: np.ndarray, goal: np.ndarray):
-    """Per candidate, per control step: hold the control for frame_skip mj_steps, then mj_forward and score."""
+    """Per candidate, per control step: hold the control for frame_skip mj_steps, then mj_forward and score against
+    the goal advanced by that many steps (ball rolling's reference turns; the other goals stay)."""
     m = env.model
     d = mujoco.MjData(m)
     k, h, _ = controls.shape
@@ -31,7 +32,8 @@ def _reference(env, state: np.ndarray, controls: np.ndarray, goal: np.ndarray):
             qpos[i, t] = d.qpos
             mujoco.mj_forward(m, d)
             phys = Physics(d.qpos[None].copy(), d.qvel[None].copy(), d.ctrl[None].copy(), d.sensordata[None].copy())
-            costs[i, t] = env.total_cost(env.cost_terms(phys, goal[None]))[0]
+            goal_t = env.advance_goal(goal[None], t + 1)
+            costs[i, t] = env.total_cost(env.cost_terms(phys, goal_t))[0]
     return costs, qpos
 
 
@@ -60,7 +62,7 @@ def test_evaluator_matches_reference_loop(task):
     assert out.costs.shape == (5, 6) and out.success.shape == (5, 6)
     np.testing.assert_allclose(out.qpos, ref_qpos, rtol=0, atol=1e-9)
     np.testing.assert_allclose(out.costs, ref_costs, rtol=1e-7, atol=1e-9)
-    for name in env.COST_WEIGHTS:
+    for name in env.cost_weights:
         assert out.terms[name].shape == (5, 6)
 
 
@@ -95,7 +97,7 @@ def test_evaluator_final_state_restarts_the_rollout():
     with OpenLoopEvaluator(env) as ev:
         whole = ev.evaluate(st["physics"].numpy()[0], controls, st["goal"].numpy()[0])
         first = ev.evaluate(st["physics"].numpy()[0], controls[:, :4], st["goal"].numpy()[0])
-        rest = ev.evaluate(first.final_state, controls[:, 4:], st["goal"].numpy()[0])
+        rest = ev.evaluate(first.final_state, controls[:, 4:], env.advance_goal(st["goal"].numpy()[0], 4))
     np.testing.assert_allclose(np.concatenate([first.costs, rest.costs], 1), whole.costs, rtol=1e-4, atol=1e-4)
 
 
@@ -126,6 +128,59 @@ def test_evaluator_takes_a_get_state_tensordict():
             ev.evaluate(env.get_state()["physics"][1].numpy(), controls)
     np.testing.assert_array_equal(a.costs, b.costs)
     np.testing.assert_array_equal(a.costs, c.costs)
-    # holding the neutral pose from rest: the cube stays, and the orientation term is the goal distance
+    # holding the neutral pose from rest: the cube stays, and the orientation term (0.5 theta^2) barely changes
     np.testing.assert_allclose(a.terms["orientation"][:, 0],
-                               env.current_observation()[K.COST_TERMS]["orientation"][1, 0].item(), atol=1e-3)
+                               env.current_observation()[K.COST_TERMS]["orientation"][1, 0].item(), atol=5e-3)
+
+
+def test_per_step_goals_equal_stepping_the_env():
+    """Ball rolling's goal moves: the evaluator's default (the start goal advanced per step), explicit per-step goals
+    (H, G) and (K, H, G), and stepping the env with the same controls all score the same goals."""
+    env = make_env("ball_rolling", num_envs=1, seed=3)
+    env.reset()
+    for _ in range(2):
+        env.rand_step()
+    st = env.get_state()
+    goal = st["goal"].numpy()[0]
+    rng = np.random.default_rng(4)
+    controls = _controls(env, rng, 3, 7)
+    seq = env.goal_sequence(goal, 7)
+    assert seq.shape == (7, env.GOAL_DIM)
+    with OpenLoopEvaluator(env, nthread=1) as ev:
+        default = ev.evaluate(st["physics"].numpy()[0], controls, goal)
+        per_step = ev.evaluate(st["physics"].numpy()[0], controls, goals=seq)
+        per_cand = ev.evaluate(st["physics"].numpy()[0], controls, goals=np.repeat(seq[None], 3, axis=0))
+        fixed = ev.evaluate(st["physics"].numpy()[0], controls, goals=np.repeat(goal[None], 7, axis=0))
+        with pytest.raises(InputError, match="goals"):
+            ev.evaluate(st["physics"].numpy()[0], controls, goals=seq[:3])
+    np.testing.assert_array_equal(default.costs, per_step.costs)
+    np.testing.assert_array_equal(default.costs, per_cand.costs)
+    assert not np.allclose(fixed.terms["orientation"], default.terms["orientation"])  # the reference does turn
+    env.set_state(st)
+    goals, costs = [], []
+    for t in range(7):
+        a = torch.as_tensor(controls[1, t], dtype=torch.float32)[None]
+        td = env.step(TensorDict({K.ACTION: a}, batch_size=[1]))["next"]
+        goals.append(td[K.GOAL][0].double().numpy())
+        costs.append(float(td[K.COST][0, 0]))
+    np.testing.assert_allclose(np.stack(goals), seq, atol=1e-6)  # the observed goal is the one each step scored
+    np.testing.assert_allclose(default.costs[1], costs, rtol=2e-3, atol=2e-3)
+
+
+def test_planning_model_with_its_own_timestep():
+    """A 10 ms model with frame skip 2 has the 2 ms env's 20 ms control period and state layout: its evaluator
+    scores candidates from the 2 ms env's states, and its hold-still costs stay close to the fine model's."""
+    fine = make_env("ball_rolling", num_envs=1, seed=0)
+    coarse = make_env("ball_rolling", num_envs=1, seed=0, timestep=0.01)
+    assert coarse.model.opt.timestep == 0.01 and coarse.frame_skip == 2 and coarse.dt == pytest.approx(fine.dt)
+    assert coarse.nstate == fine.nstate
+    fine.reset()
+    st = fine.get_state()
+    hold = np.repeat(fine.ctrl[0][None, None], 25, axis=1)  # (1, 25, nu): hold the neutral pose for 0.5 s
+    with OpenLoopEvaluator(fine, nthread=1) as a, OpenLoopEvaluator(coarse, nthread=1) as b:
+        ca = a.evaluate(st, hold)
+        cb = b.evaluate(st, hold)
+    assert np.isfinite(cb.costs).all() and not cb.terminated.any()
+    np.testing.assert_allclose(cb.terms["orientation"], ca.terms["orientation"], rtol=0.05, atol=1e-3)
+    with pytest.raises(InputError, match="timestep"):
+        make_env("ball_rolling", timestep=0.0)

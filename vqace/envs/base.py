@@ -11,8 +11,10 @@ Class attributes:
     ``OBJECT_BODY`` (str): the free-jointed body whose pose / velocity are observed (``object_pos``,
         ``object_quat`` wxyz, ``object_vel`` = linear then angular velocity, both in the world frame).
     ``GOAL_DIM`` (int): length of the per-env goal vector (observed as ``goal``).
-    ``COST_WEIGHTS`` (dict[str, float]): the cost terms and their weights; ``cost = sum_i w_i * term_i``.
-        Every term is also observed under ``("cost_terms", name)``.
+    ``COST_TERMS`` (tuple of :class:`vqace.envs.costs.CostTerm`): the cost as MuJoCo MPC writes it,
+        ``cost = sum_i w_i * n_i(r_i)``: each term's name, norm (with its parameters) and default weight. An instance
+        may override weights (``cost_weights={name: w}``; :attr:`HandEnv.cost_weights` holds the ones in use). Every
+        unweighted term ``n_i(r_i)`` is also observed under ``("cost_terms", name)``.
     ``SUCCESS_BONUS`` (float): ``reward = -cost + SUCCESS_BONUS * success``.
     ``CAMERA`` (dict): keyword arguments of :func:`vqace.envs.scene.add_stage` (where the ``main`` camera looks).
 
@@ -28,9 +30,14 @@ Methods:
     ``sample_reset(n)``: the reset distribution. Return a :class:`ResetSample` of ``n`` initial ``qpos``
         ``(n, nq)``, ``qvel`` ``(n, nv)``, ``ctrl`` ``(n, nu)`` and ``goal`` ``(n, GOAL_DIM)``, drawn with
         ``self.np_random``; :meth:`HandEnv.default_qpos` gives ``qpos0`` with the hand at an actuator vector.
-    ``cost_terms(phys, goal)``: the cost terms (unweighted, each ``(...,)``) from a :class:`Physics` view whose
-        arrays have any leading shape ``(...)`` (``(N,)`` when stepping, ``(K, H)`` in the open-loop evaluator) and
-        the goal ``(..., GOAL_DIM)``. Must be vectorised numpy: no loop over the leading dims.
+    ``residuals(phys, goal)``: one residual ``(..., dim)`` per cost term (a dict keyed by term name) from a
+        :class:`Physics` view whose arrays have any leading shape ``(...)`` (``(N,)`` when stepping, ``(K, H)`` in
+        the open-loop evaluator) and the goal ``(..., GOAL_DIM)``. Must be vectorised numpy: no loop over the
+        leading dims. The base turns them into terms (:meth:`HandEnv.cost_terms`) and the cost
+        (:meth:`HandEnv.total_cost`).
+    ``advance_goal(goal, steps)`` (optional): the goal ``steps`` control steps later, for a goal that moves with
+        time (ball rolling's reference orientation). The env advances ``self.goal`` by one step before it scores
+        each step; the open-loop evaluator does the same over its horizon. The default keeps the goal.
     ``success(phys, goal)``: bool ``(...,)``.
     ``terminated(phys, goal)``: bool ``(...,)``: the episode ends (e.g. the object was dropped).
     ``on_success(ids)`` (optional): goal handling after the envs ``ids`` (int array) succeeded, e.g. draw a new goal
@@ -66,7 +73,7 @@ from vqace import keys as K
 from vqace.errors import CompatibilityError, InputError
 from vqace.hand import joints as J
 from vqace.hand import model as hand_model
-from vqace.envs import scene
+from vqace.envs import costs, scene
 
 log = logging.getLogger(__name__)
 
@@ -149,6 +156,12 @@ def rotation_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return 2.0 * np.arccos(np.clip(dot, 0.0, 1.0))
 
 
+def yaw_quat(yaw: np.ndarray) -> np.ndarray:
+    """Rotations about world z ``(..., 4)`` (wxyz) of angles ``(...,)``."""
+    yaw = np.asarray(yaw, dtype=np.float64)
+    return np.stack([np.cos(yaw / 2), np.zeros_like(yaw), np.zeros_like(yaw), np.sin(yaw / 2)], axis=-1)
+
+
 def random_quat(rng: np.random.Generator, n: int) -> np.ndarray:
     """``n`` uniformly random unit quaternions ``(n, 4)`` (wxyz), canonicalised to w >= 0."""
     q = rng.normal(size=(n, 4))
@@ -169,6 +182,13 @@ class HandEnv(EnvBase):
         max_episode_steps: ``truncated`` fires after this many steps.
         nthread: C threads stepping the batch (``None``: ``min(N, os.cpu_count())``).
         dtype: float dtype of observations, actions, rewards.
+        cost_weights: weights of this instance, ``{term: w}``, overriding the task's defaults for those terms
+            (see :attr:`COST_TERMS`); an unknown term name is an :class:`~vqace.errors.InputError`.
+        timestep: physics timestep (s) of this instance's model (default: the scenes' 0.002). A planning model
+            with ``timestep=0.01`` and the default ``control_hz=50`` steps 2 physics steps per control step: the
+            same 20 ms control period at a fifth of the work (MuJoCo MPC plans at 5-10 ms). Its state rows have
+            the same layout as the 2 ms env's, so an :class:`~vqace.envs.evaluator.OpenLoopEvaluator` built on it
+            scores candidates from the 2 ms env's states.
         emit_state: also write the full simulator state, :meth:`get_state`'s ``physics`` row ``(N, nstate)``
             float64, into every reset and step output under ``sim_state`` (``vqace.keys.SIM_STATE``), so that a
             policy (a planner) sees the state through the tensordict, also under multi-process collectors;
@@ -178,7 +198,7 @@ class HandEnv(EnvBase):
     NAME: ClassVar[str] = ""
     OBJECT_BODY: ClassVar[str] = "object"
     GOAL_DIM: ClassVar[int] = 0
-    COST_WEIGHTS: ClassVar[dict[str, float]] = {}
+    COST_TERMS: ClassVar[tuple[costs.CostTerm, ...]] = ()
     SUCCESS_BONUS: ClassVar[float] = 0.0
     CAMERA: ClassVar[dict] = {}
 
@@ -196,6 +216,8 @@ class HandEnv(EnvBase):
         max_episode_steps: int = 500,
         nthread: int | None = None,
         dtype: torch.dtype = torch.float32,
+        cost_weights: dict[str, float] | None = None,
+        timestep: float | None = None,
         emit_state: bool = False,
     ) -> None:
         if num_envs < 1:
@@ -204,6 +226,10 @@ class HandEnv(EnvBase):
         self.num_envs = int(num_envs)
         self.dtype = dtype
         self.emit_state = bool(emit_state)
+        self.cost_weights: dict[str, float] = costs.resolve_weights(self.COST_TERMS, cost_weights, self.NAME)
+        if timestep is not None and not (np.isfinite(timestep) and 0 < timestep <= 0.05):
+            raise InputError(f"timestep: expected a physics timestep in (0, 0.05] s, got {timestep}")
+        self._timestep = None if timestep is None else float(timestep)
         self.max_episode_steps = int(max_episode_steps)
         self.hand_model_path = None if hand_model is None else Path(hand_model)
 
@@ -250,9 +276,23 @@ class HandEnv(EnvBase):
         """Draw ``n`` initial states and goals with ``self.np_random``."""
         raise NotImplementedError
 
-    def cost_terms(self, phys: Physics, goal: np.ndarray) -> dict[str, np.ndarray]:
-        """Unweighted cost terms, each ``(...,)``, keyed as ``COST_WEIGHTS``."""
+    def residuals(self, phys: Physics, goal: np.ndarray) -> dict[str, np.ndarray]:
+        """One residual ``(..., dim)`` per term of :attr:`COST_TERMS`, keyed by term name."""
         raise NotImplementedError
+
+    def advance_goal(self, goal: np.ndarray, steps: int | np.ndarray = 1) -> np.ndarray:
+        """The goal ``(..., GOAL_DIM)`` ``steps`` control steps later (``steps`` broadcasts against ``goal[..., 0]``).
+
+        The default: the goal does not move.
+        """
+        return np.broadcast_to(goal, np.broadcast_shapes(goal.shape, np.shape(steps) + (goal.shape[-1],))).copy()
+
+    def goal_sequence(self, goal: np.ndarray, horizon: int) -> np.ndarray:
+        """The goals ``(..., horizon, GOAL_DIM)`` at the end of each of the next ``horizon`` control steps, from the
+        goal ``(..., GOAL_DIM)`` of the current state (what the env would score those steps against)."""
+        goal = np.asarray(goal, dtype=np.float64)
+        steps = np.arange(1, horizon + 1)
+        return self.advance_goal(goal[..., None, :], steps.reshape((1,) * (goal.ndim - 1) + (horizon,)))
 
     def success(self, phys: Physics, goal: np.ndarray) -> np.ndarray:
         """Bool ``(...,)``: the task is achieved in this state."""
@@ -265,6 +305,9 @@ class HandEnv(EnvBase):
     def on_success(self, ids: np.ndarray) -> None:
         """Goal handling after envs ``ids`` succeeded (default: keep the goal)."""
 
+    def on_goal_change(self, ids: np.ndarray) -> None:
+        """Called after ``self.goal[ids]`` moved (:meth:`advance_goal`): e.g. move a goal marker (default: none)."""
+
     # ------------------------------------------------------------------ construction
     def _build_spec(self, hand_model_path) -> mujoco.MjSpec:
         hand = scene.load_hand_spec(hand_model_path)
@@ -272,6 +315,9 @@ class HandEnv(EnvBase):
         spec.compiler.degree = False  # every angle the tasks give (joint ranges, orientations) is in radians
         spec.modelname = self.NAME or type(self).__name__
         scene.add_stage(spec, **self.CAMERA)
+        if self._timestep is not None:
+            spec.option.timestep = self._timestep
+            hand.option.timestep = self._timestep  # (attaching keeps the parent's; the same value does not warn)
         self.hand_geometry = scene.hand_frames(hand)
         self.build_scene(spec, hand)
         return spec
@@ -342,7 +388,7 @@ class HandEnv(EnvBase):
         if self.emit_state:
             obs[K.SIM_STATE] = Unbounded(shape=(n, self.nstate), dtype=torch.float64, device=dev)
         obs[K.COST_TERMS] = Composite(
-            {name: Unbounded(shape=(n, 1), dtype=self.dtype, device=dev) for name in self.COST_WEIGHTS},
+            {t.name: Unbounded(shape=(n, 1), dtype=self.dtype, device=dev) for t in self.COST_TERMS},
             shape=(n,), device=dev,
         )
         self.observation_spec = Composite(obs, shape=(n,), device=dev)
@@ -360,6 +406,11 @@ class HandEnv(EnvBase):
         )
 
     # ------------------------------------------------------------------ helpers for tasks
+    @property
+    def moving_goal(self) -> bool:
+        """Whether the task's goal moves with time (it overrides :meth:`advance_goal`)."""
+        return type(self).advance_goal is not HandEnv.advance_goal
+
     @property
     def dt(self) -> float:
         """Seconds of simulated time per env step."""
@@ -406,12 +457,41 @@ class HandEnv(EnvBase):
         adr = int(self.model.sensor_adr[sid])
         return slice(adr, adr + int(self.model.sensor_dim[sid]))
 
+    def cost_terms(self, phys: Physics, goal: np.ndarray) -> dict[str, np.ndarray]:
+        """The unweighted terms ``n_i(r_i)`` ``(...,)`` of :attr:`COST_TERMS`, keyed by name, from the task's
+        :meth:`residuals` (any leading shape)."""
+        res = self.residuals(phys, goal)
+        return {t.name: t(res[t.name]) for t in self.COST_TERMS}
+
     def total_cost(self, terms: dict[str, np.ndarray]) -> np.ndarray:
-        """Weighted sum of cost terms ``(...,)``."""
+        """``sum_i w_i * term_i`` ``(...,)`` with this instance's :attr:`cost_weights`."""
         total = 0.0
-        for name, weight in self.COST_WEIGHTS.items():
+        for name, weight in self.cost_weights.items():
             total = total + weight * terms[name]
         return np.asarray(total)
+
+    def actuator_force(self, phys: Physics) -> np.ndarray:
+        """Actuator forces ``(..., nu)`` (MuJoCo's ``actuator_force``) of the position actuators, from ``qpos``,
+        ``qvel`` and ``ctrl``: ``gain * ctrl + b0 + b1 * q + b2 * qdot`` with the joint's gear, clamped to the
+        force ranges."""
+        m = self.model
+        gear = m.actuator_gear[:, 0]
+        length = gear * phys.qpos[..., self._act_qposadr]
+        velocity = gear * phys.qvel[..., self._act_dofadr]
+        ctrl = np.clip(phys.ctrl, self.ctrl_low, self.ctrl_high)
+        force = m.actuator_gainprm[:, 0] * ctrl + m.actuator_biasprm[:, 0] + m.actuator_biasprm[:, 1] * length
+        force = force + m.actuator_biasprm[:, 2] * velocity
+        limited = m.actuator_forcelimited.astype(bool)
+        if limited.any():
+            lo = np.where(limited, m.actuator_forcerange[:, 0], -np.inf)
+            hi = np.where(limited, m.actuator_forcerange[:, 1], np.inf)
+            force = np.clip(force, lo, hi)
+        return force
+
+    def effort_residual(self, phys: Physics) -> np.ndarray:
+        """``actuator_force / kp`` ``(..., nu)``: MuJoCo MPC's control residual (``ComputeControlCost`` of its
+        manipulation tasks); for a position actuator ``(ctrl - q) - (kv / kp) qdot`` (rad) until the force clamps."""
+        return self.actuator_force(phys) / self.model.actuator_gainprm[:, 0]
 
     def check_compatible(self, artefact, where: str | None = None) -> None:
         """Refuse a tokenizer / dataset whose joint names or order differ from this env's hand.
@@ -459,7 +539,7 @@ class HandEnv(EnvBase):
         if self.nu > J.NUM_JOINTS:
             parts += [self.qpos[:, self._act_qposadr[J.NUM_JOINTS :]], self.qvel[:, self._act_dofadr[J.NUM_JOINTS :]]]
         parts += [pos, quat, lin, ang, self.goal]
-        names = [name for name, _ in self.COST_WEIGHTS.items()]
+        names = [t.name for t in self.COST_TERMS]
         # one float array -> one tensor, the keys are views of it
         flat = np.concatenate(parts + [cost[:, None]] + [terms[name][:, None] for name in names], axis=1)
         t = torch.from_numpy(flat).to(device=self.device, dtype=self.dtype)
@@ -528,6 +608,9 @@ class HandEnv(EnvBase):
             self.ctrl[ids] = action[ids]
         self.batch.step(ids, nstep=self.frame_skip, stage=mujoco.mjtStage.mjSTAGE_VEL)
         self.step_count += stepped
+        if self.moving_goal:
+            self.goal[stepped] = self.advance_goal(self.goal[stepped], 1)
+            self.on_goal_change(np.flatnonzero(stepped))
         terms, cost, success, terminated, phys = self._evaluate()
         success &= stepped
         unstable = np.zeros(self.num_envs, dtype=bool)

@@ -3,7 +3,9 @@
 Given a start state (one env's :meth:`~vqace.envs.base.HandEnv.get_state` row) and ``K`` control sequences
 ``(K, H, nu)`` with ``H`` counted in control steps, :class:`OpenLoopEvaluator` rolls all of them out in C threads
 (``mujoco.rollout``), each control held for ``frame_skip`` physics steps as the env does, and returns the task's
-per-step costs ``(K, H)`` sampled at the end of each control step, the cost terms, success / termination flags and
+per-step costs ``(K, H)`` sampled at the end of each control step (against the goal of that step: a moving goal,
+such as ball rolling's reference orientation, is advanced with the task's own
+:meth:`~vqace.envs.base.HandEnv.advance_goal`, or given per step), the cost terms, success / termination flags and
 the final states. Costs are computed vectorised in numpy from the rollout's state and sensor arrays, with the same
 task hooks the env uses, so an env stepped with the same controls reports the same costs.
 
@@ -95,7 +97,9 @@ class OpenLoopEvaluator:
             }
         return self._buffers[key]
 
-    def evaluate(self, state, controls: np.ndarray, goal: np.ndarray | None = None) -> Evaluation:
+    def evaluate(
+        self, state, controls: np.ndarray, goal: np.ndarray | None = None, *, goals: np.ndarray | None = None
+    ) -> Evaluation:
         """Roll out ``controls`` from ``state`` and score every control step.
 
         Args:
@@ -103,8 +107,11 @@ class OpenLoopEvaluator:
                 or a one-env :meth:`HandEnv.get_state` TensorDict (its goal is used when ``goal`` is None).
             controls: ``(K, H, nu)`` absolute actuator targets, one per control step (clipped to the ctrlranges
                 by MuJoCo, as in the env).
-            goal: ``(GOAL_DIM,)`` or ``(K, GOAL_DIM)``, held fixed over the horizon (may be omitted when ``state``
-                is a TensorDict).
+            goal: ``(GOAL_DIM,)`` or ``(K, GOAL_DIM)``, the goal of the start state (the env's ``goal``); step ``t``
+                is scored against it advanced by ``t`` control steps, as the env does (a fixed goal for every task
+                but ball rolling). May be omitted when ``state`` is a TensorDict or ``goals`` is given.
+            goals: ``(H, GOAL_DIM)`` or ``(K, H, GOAL_DIM)``: explicit per-step goals instead (step ``t`` of the
+                horizon is scored against ``goals[..., t, :]``).
 
         Returns:
             An :class:`Evaluation`.
@@ -116,11 +123,11 @@ class OpenLoopEvaluator:
         if hasattr(state, "keys"):  # a get_state() TensorDict
             if state.batch_size and state.batch_size[0] != 1:
                 raise InputError(f"state: expected the state of one env, got {state.batch_size[0]}")
-            if goal is None:
+            if goal is None and goals is None:
                 goal = state["goal"].numpy().reshape(-1)
             state = state["physics"].numpy().reshape(-1)
-        if goal is None:
-            raise InputError("goal: required when state is an array")
+        if goal is None and goals is None:
+            raise InputError("goal: required when state is an array (or give per-step goals)")
         controls = np.asarray(controls, dtype=np.float64)
         if controls.ndim != 3 or controls.shape[2] != self.model.nu or controls.shape[1] < 1:
             raise InputError(f"controls: expected (K, H, {self.model.nu}), got {controls.shape}")
@@ -130,9 +137,17 @@ class OpenLoopEvaluator:
             state = state[None]
         if state.shape[-1] != env.nstate or state.shape[0] not in (1, k):
             raise InputError(f"state: expected ({env.nstate},) or ({k}, {env.nstate}), got {state.shape}")
-        goal = np.asarray(goal, dtype=np.float64)
-        if goal.shape[-1] != env.GOAL_DIM or goal.ndim not in (1, 2) or (goal.ndim == 2 and goal.shape[0] != k):
-            raise InputError(f"goal: expected ({env.GOAL_DIM},) or ({k}, {env.GOAL_DIM}), got {goal.shape}")
+        g = env.GOAL_DIM
+        if goals is not None:
+            goals = np.asarray(goals, dtype=np.float64)
+            if goals.shape not in ((h, g), (k, h, g)):
+                raise InputError(f"goals: expected ({h}, {g}) or ({k}, {h}, {g}), got {goals.shape}")
+            goal_kh = np.broadcast_to(goals, (k, h, g))
+        else:
+            goal = np.asarray(goal, dtype=np.float64)
+            if goal.shape[-1] != g or goal.ndim not in (1, 2) or (goal.ndim == 2 and goal.shape[0] != k):
+                raise InputError(f"goal: expected ({g},) or ({k}, {g}), got {goal.shape}")
+            goal_kh = np.broadcast_to(env.goal_sequence(goal, h) if env.moving_goal else goal[..., None, :], (k, h, g))
         ctrl_buf, state_buf, sensor_buf = self._buffers_for(k, h)
         ctrl_buf[:, : h * fs] = np.repeat(controls, fs, axis=1)
         if self._extra:
@@ -149,13 +164,13 @@ class OpenLoopEvaluator:
         qvel = rows[..., 1 + nq : 1 + nq + nv]
         sensors = sensor_buf[:, fs : h * fs + 1 : fs] if self._extra else sensor_buf[:, :h]
         phys = Physics(qpos, qvel, controls, sensors)
-        goal_kh = np.broadcast_to(goal[:, None] if goal.ndim == 2 else goal, (k, h, env.GOAL_DIM))
         terms = env.cost_terms(phys, goal_kh)
         costs = env.total_cost(terms)
         success = np.asarray(env.success(phys, goal_kh), dtype=bool)
         terminated = np.asarray(env.terminated(phys, goal_kh), dtype=bool)
         final = np.zeros((k, env.nstate))
         final[:] = state  # user inputs (applied forces, mocap, ...) as at the start
+        # (a moving goal's marker, a mocap body, stays where it was: it is visual only)
         final[:, env.full_state_columns] = rows[:, -1]
         final[:, env.ctrl_columns] = controls[:, -1]
         final[:, env.warmstart_columns] = 0.0

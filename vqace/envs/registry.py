@@ -18,6 +18,15 @@ TASKS: dict[str, str] = {
 }
 
 
+def registered_name(module: str) -> str:
+    """The registry name of the task defined in ``module`` (a task class sets ``NAME = registered_name(__name__)``,
+    so the names are spelled only in :data:`TASKS`)."""
+    for name, target in TASKS.items():
+        if target.split(":")[0] == module:
+            return name
+    raise KeyError(f"{module} defines no registered task")
+
+
 def task_class(name: str) -> type:
     """The env class registered as ``name``.
 
@@ -59,12 +68,13 @@ def make_env(
     """Build task ``name`` as a TorchRL env with ``batch_size=[num_envs]``.
 
     Args:
-        name: one of ``ball_rolling``, ``object_picking``, ``cube_reorientation``, ``cube_stacking``.
+        name: a key of :data:`TASKS` (the one place the task names are spelled).
         num_envs: N, simulations stepped together in C threads.
         seed: seed of the reset / goal distribution.
         hand_model: a hand MJCF path (``None``: the project's model).
         device: torch device of the tensors.
-        **kwargs: task / base options (``control_hz``, ``frame_skip``, ``max_episode_steps``, ``nthread``, ...).
+        **kwargs: task / base options (``control_hz``, ``frame_skip``, ``max_episode_steps``, ``nthread``,
+            ``cost_weights``, ``timestep``, ``emit_state``, ...; see :class:`vqace.envs.base.HandEnv`).
 
     Returns:
         The env, a :class:`vqace.envs.base.HandEnv`.

@@ -17,6 +17,8 @@ import numpy as np
 
 from vqace.envs import scene
 from vqace.envs.base import HandEnv, Physics, ResetSample, random_quat, rotation_distance
+from vqace.envs.costs import CostTerm, sub_quat
+from vqace.envs.registry import registered_name
 from vqace.hand import joints as J
 
 PALM_HEIGHT = 0.25  # m, palm centre above the floor
@@ -31,26 +33,26 @@ GOAL_MARKER_OFFSET = np.array([-0.1, 0.02, 0.06])
 class CubeReorientation(HandEnv):
     """Reorient the cube to the goal orientation without dropping it.
 
-    Cost terms (unweighted; ``cost = sum w * term``, weights in :attr:`COST_WEIGHTS`):
-        ``orientation``: rotation distance between cube and goal (rad, in [0, pi]).
-        ``position``: ``||p_cube - p_rest||`` (m), the cube's rest point in the neutral cup.
-        ``cube_velocity``: ``||v_cube||`` (m/s).
-        ``hand_control``: ``||u - u_neutral||`` (rad).
-        ``hand_velocity``: ``||qdot_hand||`` (rad/s).
+    Cost (MuJoCo MPC's form ``sum_i w_i n_i(r_i)``: its in-hand cube task ``Hand``, term for term; see
+    docs/envs.md): ``position`` ``p_cube - p_rest`` (3, m; l22 p = 0.02, q = 2; w 20), ``orientation``
+    ``subQuat(q_goal, q_cube)`` (3, rad; quadratic; w 3), ``cube_velocity`` (3, m/s; quadratic; w 10), ``effort``
+    actuator force / kp (11, rad; quadratic; w 0.1), ``posture`` hand joints - rest posture (11, rad; quadratic;
+    w 2.5), ``joint_velocity`` (11, rad/s; quadratic; w 1e-4). The RL issue adds its own reward on top.
     Success: orientation error < 0.1 rad (then a new goal). Terminated: the cube fell (more than 50 mm below its
     rest point or 80 mm beside it).
     """
 
-    NAME: ClassVar[str] = "cube_reorientation"
+    NAME: ClassVar[str] = registered_name(__name__)
     OBJECT_BODY: ClassVar[str] = "cube"
     GOAL_DIM: ClassVar[int] = 4
-    COST_WEIGHTS: ClassVar[dict[str, float]] = {
-        "orientation": 1.0,
-        "position": 10.0,
-        "cube_velocity": 0.1,
-        "hand_control": 0.05,
-        "hand_velocity": 0.01,
-    }
+    COST_TERMS: ClassVar[tuple[CostTerm, ...]] = (
+        CostTerm("position", "l22", 20.0, (0.02, 2.0), 3, "MJPC Hand 'In Hand'"),
+        CostTerm("orientation", "quadratic", 3.0, (), 3, "MJPC Hand 'Orientation'"),
+        CostTerm("cube_velocity", "quadratic", 10.0, (), 3, "MJPC Hand 'Cube Vel.'"),
+        CostTerm("effort", "quadratic", 0.1, (), 11, "MJPC Hand 'Actuator'"),
+        CostTerm("posture", "quadratic", 2.5, (), 11, "MJPC Hand 'Grasp'"),
+        CostTerm("joint_velocity", "quadratic", 1e-4, (), 11, "MJPC Hand 'Joint Vel.'"),
+    )
     SUCCESS_BONUS: ClassVar[float] = 25.0
     CAMERA: ClassVar[dict] = {"lookat": (-0.02, 0.03, PALM_HEIGHT + 0.03), "distance": 0.3, "azimuth": 210.0,
                               "elevation": -35.0}
@@ -76,7 +78,6 @@ class CubeReorientation(HandEnv):
     def setup(self) -> None:
         m = self.model
         self.u_neutral = J.CTRL_LOW + NEUTRAL_FRACTION * (J.CTRL_HIGH - J.CTRL_LOW)
-        self._hand_dofadr = self._act_dofadr[: J.NUM_JOINTS]
         self._goal_mocap = int(m.body_mocapid[m.body("goal").id])
         qpos = self.default_qpos(self.u_neutral)
         data = self._data
@@ -95,6 +96,7 @@ class CubeReorientation(HandEnv):
             mujoco.mj_step(m, data)
         self.rest_qpos = data.qpos.copy()
         self.rest_position = data.qpos[self._obj_qadr : self._obj_qadr + 3].copy()
+        self.q_rest = data.qpos[self._act_qposadr].copy()  # the posture term's zero
         self.mocap_quat = self.batch.bind("mocap_quat")  # (N, nmocap, 4) live
 
     def sample_reset(self, n: int) -> ResetSample:
@@ -121,15 +123,16 @@ class CubeReorientation(HandEnv):
         self.goal[ids] = random_quat(self.np_random, len(ids))
         self._show_goal(ids)
 
-    def cost_terms(self, phys: Physics, goal: np.ndarray) -> dict[str, np.ndarray]:
+    def residuals(self, phys: Physics, goal: np.ndarray) -> dict[str, np.ndarray]:
         pos, quat = self.object_pose(phys)
         lin, _ = self.object_velocity(phys)
         return {
-            "orientation": rotation_distance(quat, goal),
-            "position": np.linalg.norm(pos - self.rest_position, axis=-1),
-            "cube_velocity": np.linalg.norm(lin, axis=-1),
-            "hand_control": np.linalg.norm(phys.ctrl[..., : J.NUM_JOINTS] - self.u_neutral, axis=-1),
-            "hand_velocity": np.linalg.norm(phys.qvel[..., self._hand_dofadr], axis=-1),
+            "position": pos - self.rest_position,
+            "orientation": sub_quat(goal, quat),
+            "cube_velocity": lin,
+            "effort": self.effort_residual(phys),
+            "posture": phys.qpos[..., self._act_qposadr] - self.q_rest,
+            "joint_velocity": phys.qvel[..., self._act_dofadr],
         }
 
     def success(self, phys: Physics, goal: np.ndarray) -> np.ndarray:

@@ -21,15 +21,16 @@ from typing import ClassVar
 import mujoco
 import numpy as np
 
-from vqace.envs import arm
-from vqace.envs.base import Physics, ResetSample
-from vqace.envs.tasks.object_picking import yaw_quat
+from vqace.envs import arm, scripted
+from vqace.envs.base import Physics, ResetSample, yaw_quat
+from vqace.envs.costs import CostTerm
+from vqace.envs.registry import registered_name
 
 CUBE_HALF = 0.025
 CUBE_MASS = 0.08
 BASE_HALF = 0.035
 #: Where the cubes are placed (world x, y ranges, m), and their least centre distance (m).
-SPAWN_X = (0.42, 0.62)
+SPAWN_X = (0.30, 0.50)
 SPAWN_Y = (-0.18, 0.18)
 MIN_SEPARATION = 0.13
 #: Damping of the base cube's slide joints (N s/m) and hinge (N m s/rad): it stays put under any push.
@@ -43,11 +44,9 @@ GRASP_CTRL = np.array([1.6, 0.2, 0.96, 0.83, 0.96, 0.83, 0.96, 0.83, 0.96, 0.83,
 class CubeStacking(arm.ArmHandEnv):
     """Put the 50 mm cube on the 70 mm cube.
 
-    Cost terms (unweighted; ``cost = sum w * term``, weights in :attr:`COST_WEIGHTS`):
-        ``reach``: ``||p_grasp - p_cube||`` (m): the grasp site (in front of the palm) to the small cube.
-        ``place``: ``||p_cube - p_stacked||`` (m): the small cube to its resting place on the base cube.
-        ``object_velocity``: ``||v_cube||`` (m/s).
-        ``arm_velocity``: ``||qdot_arm||`` (rad/s).
+    Cost (MuJoCo MPC's form ``sum_i w_i n_i(r_i)``, the object-picking terms with the stacked position as the
+    target; the RL issue adds its own reward): ``reach`` ``p_grasp - p_cube`` (3, m; l2 p = 0.005; w 1), ``place``
+    ``p_cube - p_stacked`` (3, m; smooth_abs p = 0.01; w 0.8), ``careful`` (6; as object picking's; w 0.2).
     Success: horizontal offset from the stacked position < 20 mm, height within 8 mm of it, speed < 0.05 m/s.
     Terminated: the small cube fell off the table.
 
@@ -55,15 +54,14 @@ class CubeStacking(arm.ArmHandEnv):
         **kwargs: see :class:`~vqace.envs.base.HandEnv`.
     """
 
-    NAME: ClassVar[str] = "cube_stacking"
+    NAME: ClassVar[str] = registered_name(__name__)
     OBJECT_BODY: ClassVar[str] = "cube"
     GOAL_DIM: ClassVar[int] = 3
-    COST_WEIGHTS: ClassVar[dict[str, float]] = {
-        "reach": 2.0,
-        "place": 10.0,
-        "object_velocity": 0.1,
-        "arm_velocity": 0.02,
-    }
+    COST_TERMS: ClassVar[tuple[CostTerm, ...]] = (
+        CostTerm("reach", "l2", 1.0, (0.005,), 3, "object_picking 'reach'"),
+        CostTerm("place", "smooth_abs", 0.8, (0.01,), 3, "object_picking 'bring', one point"),
+        CostTerm("careful", "smooth_abs", 0.2, (0.01,), 6, "object_picking 'careful'"),
+    )
     SUCCESS_BONUS: ClassVar[float] = 10.0
     XY_TOLERANCE: ClassVar[float] = 0.02
     Z_TOLERANCE: ClassVar[float] = 0.008
@@ -124,14 +122,12 @@ class CubeStacking(arm.ArmHandEnv):
         goal = np.concatenate([base_xy, np.full((n, 1), arm.TABLE_TOP_Z + 2 * BASE_HALF + CUBE_HALF)], axis=1)
         return ResetSample(qpos, np.zeros((n, self.model.nv)), ctrl, goal)
 
-    def cost_terms(self, phys: Physics, goal: np.ndarray) -> dict[str, np.ndarray]:
+    def residuals(self, phys: Physics, goal: np.ndarray) -> dict[str, np.ndarray]:
         pos, _ = self.object_pose(phys)
-        lin, _ = self.object_velocity(phys)
         return {
-            "reach": np.linalg.norm(self.grasp_pos(phys) - pos, axis=-1),
-            "place": np.linalg.norm(pos - self.stacked_position(phys), axis=-1),
-            "object_velocity": np.linalg.norm(lin, axis=-1),
-            "arm_velocity": self.arm_speed(phys),
+            "reach": self.grasp_pos(phys) - pos,
+            "place": pos - self.stacked_position(phys),
+            "careful": np.log10(1.0 - arm.CAREFUL_STIFFNESS * self.table_clearance(phys)),
         }
 
     def success(self, phys: Physics, goal: np.ndarray) -> np.ndarray:
@@ -154,7 +150,7 @@ class CubeStacking(arm.ArmHandEnv):
         pos = self.qpos[env_id, self._obj_qadr : self._obj_qadr + 3]
         quat = self.qpos[env_id, self._obj_qadr + 3 : self._obj_qadr + 7]
         cube_yaw = 2.0 * np.arctan2(quat[3], quat[0])
-        away = np.arctan2(pos[1], pos[0])
+        away = np.arctan2(pos[1] - arm.ARM_BASE_XY[1], pos[0] - arm.ARM_BASE_XY[0])
         base, _ = self.base_pose(self.physics())
         candidates = sorted((cube_yaw + k * np.pi / 2 for k in range(4)), key=lambda y: -np.cos(y - away))
         best = candidates[0]
@@ -171,19 +167,19 @@ class CubeStacking(arm.ArmHandEnv):
 
         Args:
             env_id: the env whose cube the script grasps.
-            callback: called with each step's output TensorDict (see :func:`vqace.envs.arm.run_plan`).
+            callback: called with each step's output TensorDict (see :func:`vqace.envs.scripted.run_plan`).
 
         Returns:
             The callback's return values, one per step.
         """
         yaw = self._cube_grasp_yaw(env_id)
         pos = self.qpos[env_id, self._obj_qadr : self._obj_qadr + 3].copy()
-        grasp = pos + np.array([0.0, 0.0, 0.005])  # slightly above the centre
-        out = arm.run_plan(self, arm.scripted_pick_plan(self, env_id, grasp, yaw, GRASP_CTRL, lift_height=0.16),
+        grasp = pos + np.array([0.0, 0.0, -0.005])  # slightly below the centre: the pitched palm clears the top
+        out = scripted.run_plan(self, scripted.scripted_pick_plan(self, env_id, grasp, yaw, GRASP_CTRL, lift_height=0.16),
                            callback)
         # Closed loop once: where the cube hangs relative to the grasp site decides where the site must go.
         held = self.qpos[env_id, self._obj_qadr : self._obj_qadr + 3] - self.sensordata[env_id, self.grasp_columns]
         target = self.stacked_position(self.physics())[env_id]
         release = target - held + np.array([0.0, 0.0, 0.004])
-        out += arm.run_plan(self, arm.scripted_place_plan(self, env_id, release, yaw, GRASP_CTRL), callback)
+        out += scripted.run_plan(self, scripted.scripted_place_plan(self, env_id, release, yaw, GRASP_CTRL), callback)
         return out

@@ -17,8 +17,10 @@ from typing import ClassVar
 import mujoco
 import numpy as np
 
-from vqace.envs import arm
-from vqace.envs.base import Physics, ResetSample, quat_rotate
+from vqace.envs import arm, scripted
+from vqace.envs.base import Physics, ResetSample, quat_rotate, yaw_quat
+from vqace.envs.costs import CostTerm
+from vqace.envs.registry import registered_name
 
 #: Dumbbell geometry (m) and masses (kg): the handle along the body x axis, one ball at each end.
 HANDLE_RADIUS = 0.0125
@@ -27,10 +29,10 @@ BELL_RADIUS = 0.03
 HANDLE_MASS = 0.04
 BELL_MASS = 0.03
 #: Where dumbbells are placed on the table (world x, y ranges, m).
-SPAWN_X = (0.42, 0.62)
+SPAWN_X = (0.30, 0.50)
 SPAWN_Y = (-0.15, 0.15)
 #: Where targets are drawn: x, y ranges and height above the table top (m).
-TARGET_X = (0.40, 0.62)
+TARGET_X = (0.30, 0.50)
 TARGET_Y = (-0.18, 0.18)
 TARGET_HEIGHT = (0.10, 0.25)
 
@@ -38,37 +40,42 @@ TARGET_HEIGHT = (0.10, 0.25)
 GRASP_CTRL = np.array([1.6, 0.2, 0.96, 0.83, 0.96, 0.83, 0.96, 0.83, 0.96, 0.83, 0.96])
 
 
-def yaw_quat(yaw: np.ndarray) -> np.ndarray:
-    """Rotations about world z ``(..., 4)`` (wxyz) of angles ``(...,)``."""
-    yaw = np.asarray(yaw, dtype=np.float64)
-    return np.stack([np.cos(yaw / 2), np.zeros_like(yaw), np.zeros_like(yaw), np.sin(yaw / 2)], axis=-1)
+#: The two points of the dumbbell that the ``bring`` term compares with the target's: the bell centres (body x, m).
+BRING_POINTS = HANDLE_HALF_LENGTH + 0.5 * BELL_RADIUS
 
 
 class ObjectPicking(arm.ArmHandEnv):
     """Carry the dumbbell to the target pose; every success re-randomises the dumbbell and the target.
 
-    Cost terms (unweighted; ``cost = sum w * term``, weights in :attr:`COST_WEIGHTS`):
-        ``reach``: ``||p_grasp - p_object||`` (m): the grasp site (in front of the palm) to the dumbbell centre.
-        ``position``: ``||p_object - p_target||`` (m).
-        ``orientation``: ``1 - |a . a_target|`` of the dumbbell axis ``a`` (in [0, 1]; the dumbbell is symmetric).
-        ``object_velocity``: ``||v_object||`` (m/s): carry it calmly.
-        ``arm_velocity``: ``||qdot_arm||`` (rad/s).
+    Cost (MuJoCo MPC's form ``sum_i w_i n_i(r_i)``, after MJPC's ``Panda Robotiq Bring`` task; docs/envs.md
+    derives it):
+
+    =========== ========================================================== =================== ======
+    term        residual r                                                 norm                weight
+    =========== ========================================================== =================== ======
+    ``reach``   ``p_grasp - p_object`` (3, m)                              l2, p = 0.005       1
+    ``bring``   distances of the two bell centres to the target's (2, m)   smooth_abs, p = 0.01 0.8
+    ``careful`` ``log10(1 + k d)`` of the grasp-site and fingertip depths ``d`` smooth_abs, p = 0.01 0.2
+                into the table (6; ``k`` = 1000 N/m, a nominal stiffness)
+    =========== ========================================================== =================== ======
+
+    The bell centres are matched to the target's either way round (the dumbbell is symmetric end for end), and
+    a spin about the handle does not count.
+
     Success: position error < 50 mm and axis angle < 0.35 rad. Terminated: the dumbbell fell off the table.
 
     Args:
         **kwargs: see :class:`~vqace.envs.base.HandEnv`.
     """
 
-    NAME: ClassVar[str] = "object_picking"
+    NAME: ClassVar[str] = registered_name(__name__)
     OBJECT_BODY: ClassVar[str] = "dumbbell"
     GOAL_DIM: ClassVar[int] = 7
-    COST_WEIGHTS: ClassVar[dict[str, float]] = {
-        "reach": 2.0,
-        "position": 10.0,
-        "orientation": 1.0,
-        "object_velocity": 0.1,
-        "arm_velocity": 0.02,
-    }
+    COST_TERMS: ClassVar[tuple[CostTerm, ...]] = (
+        CostTerm("reach", "l2", 1.0, (0.005,), 3, "MJPC Bring 'Reach' (pinch point - object)"),
+        CostTerm("bring", "smooth_abs", 0.8, (0.01,), 2, "MJPC Bring 'Bring' (8 box corners, w 0.2; 2 points, w 0.8)"),
+        CostTerm("careful", "smooth_abs", 0.2, (0.01,), 6, "MJPC Bring 'Careful' (log10(1 + robot contact force))"),
+    )
     SUCCESS_BONUS: ClassVar[float] = 10.0
     POSITION_TOLERANCE: ClassVar[float] = 0.05
     AXIS_TOLERANCE: ClassVar[float] = 0.35
@@ -166,15 +173,24 @@ class ObjectPicking(arm.ArmHandEnv):
         x[..., 0] = 1.0
         return np.abs(np.sum(quat_rotate(quat, x) * quat_rotate(goal[..., 3:7], x), axis=-1))
 
-    def cost_terms(self, phys: Physics, goal: np.ndarray) -> dict[str, np.ndarray]:
+    def bring_residual(self, phys: Physics, goal: np.ndarray) -> np.ndarray:
+        """Distances ``(..., 2)`` (m) of the bell centres to the target's, matched the closer way round."""
+        pos, quat = self.object_pose(phys)
+        x = np.zeros(quat.shape[:-1] + (3,))
+        x[..., 0] = BRING_POINTS
+        a = quat_rotate(quat, x)
+        b = quat_rotate(np.broadcast_to(goal[..., 3:7], quat.shape), x)
+        t = np.broadcast_to(goal[..., :3], pos.shape)
+        same = np.stack([np.linalg.norm(pos + a - t - b, axis=-1), np.linalg.norm(pos - a - t + b, axis=-1)], -1)
+        swap = np.stack([np.linalg.norm(pos + a - t + b, axis=-1), np.linalg.norm(pos - a - t - b, axis=-1)], -1)
+        return np.where((same.sum(-1) <= swap.sum(-1))[..., None], same, swap)
+
+    def residuals(self, phys: Physics, goal: np.ndarray) -> dict[str, np.ndarray]:
         pos, _ = self.object_pose(phys)
-        lin, _ = self.object_velocity(phys)
         return {
-            "reach": np.linalg.norm(self.grasp_pos(phys) - pos, axis=-1),
-            "position": np.linalg.norm(pos - goal[..., :3], axis=-1),
-            "orientation": 1.0 - self.axis_alignment(phys, goal),
-            "object_velocity": np.linalg.norm(lin, axis=-1),
-            "arm_velocity": self.arm_speed(phys),
+            "reach": self.grasp_pos(phys) - pos,
+            "bring": self.bring_residual(phys, goal),
+            "careful": np.log10(1.0 - arm.CAREFUL_STIFFNESS * self.table_clearance(phys)),
         }
 
     def success(self, phys: Physics, goal: np.ndarray) -> np.ndarray:
@@ -195,7 +211,7 @@ class ObjectPicking(arm.ArmHandEnv):
         return float(np.arctan2(axis[1], axis[0]))
 
     def scripted_pick(self, env_id: int = 0) -> list[tuple[np.ndarray, int]]:
-        """A reach-grasp-lift plan (see :func:`vqace.envs.arm.scripted_pick_plan`) for the dumbbell of env ``env_id``.
+        """A reach-grasp-lift plan (see :func:`vqace.envs.scripted.scripted_pick_plan`) for the dumbbell of env ``env_id``.
 
         The fingers point across the handle (heading of the axis + 90 degrees, the one of the two that points away
         from the arm base) and the grasp site goes to the handle centre.
@@ -203,8 +219,8 @@ class ObjectPicking(arm.ArmHandEnv):
         pos = self.qpos[env_id, self._obj_qadr : self._obj_qadr + 3].copy()
         yaw = self.handle_axis_yaw(env_id) + np.pi / 2
         # Of the two headings across the handle, take the one pointing away from the base.
-        if np.cos(yaw - np.arctan2(pos[1], pos[0])) < 0:
+        if np.cos(yaw - np.arctan2(pos[1] - arm.ARM_BASE_XY[1], pos[0] - arm.ARM_BASE_XY[0])) < 0:
             yaw += np.pi
         yaw = float(np.arctan2(np.sin(yaw), np.cos(yaw)))
-        return arm.scripted_pick_plan(self, env_id, pos, yaw, GRASP_CTRL)
+        return scripted.scripted_pick_plan(self, env_id, pos, yaw, GRASP_CTRL)
 

@@ -34,6 +34,7 @@ VARIANTS: dict[str, dict] = {
     "input_enc_causal": {"position_scheme": "input", "encoder_causal": True},
     "every_layer_residual": {"position_scheme": "every_layer", "decode_residual": True},
     "input_residual": {"position_scheme": "input", "decode_residual": True},
+    "input_residual_enc_causal": {"position_scheme": "input", "decode_residual": True, "encoder_causal": True},
 }
 
 METRICS = ("val_l1", "hold_l1", "ratio_to_hold", "distinct_sequences", "short_l1", "short_full_l1", "short_hold_l1")

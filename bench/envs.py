@@ -13,9 +13,18 @@ not available is skipped and listed under ``skipped``):
 * ``evaluator_ratio_<task>``: :class:`vqace.envs.evaluator.OpenLoopEvaluator` (K = 40 sequences, H = 50 control
   steps = 1 s: the paper's MPC size; ``os.cpu_count()`` threads) over ``mujoco.rollout`` called directly (a
   persistent ``Rollout`` pool with the same threads, controls already expanded to physics steps, no costs) on the same controls from the same state;
-  median over interleaved repeats. ``evaluator_ms_<task>`` is the evaluator's median time per call.
+  median over interleaved repeats. ``evaluator_ms_<task>`` is the evaluator's median time per call;
+  ``evaluator_ms_dt10_<task>`` the same call on the 10 ms planning model (``make_env(task, timestep=0.01)``,
+  frame skip 2: the same 20 ms control period), from the same 2 ms state.
 
-Usage: ``.venv/bin/python bench/envs.py [--tasks ball_rolling,...] [--slices 5] [--steps 20]``.
+``--shooting`` prints instead, for ``ball_rolling`` and ``object_picking``, a measurement of the cost's shape (not a
+planner): a closed loop of 30 iterations of MJPC-like random shooting around a zero-order shifted plan (N = 16,
+sigma 0.1 of half the ctrl range, 5 knots, H = 50 control steps = 1 s, candidate 0 the nominal; the best
+candidate's first control is executed), reporting ``shooting_wins_<task>`` (iterations in which a perturbed
+candidate beat the nominal), ``shooting_cost_<task>`` (mean executed cost) and ``shooting_hold_cost_<task>`` (the
+same 30 steps holding every actuator at its reset target).
+
+Usage: ``.venv/bin/python bench/envs.py [--tasks ball_rolling,...] [--slices 5] [--steps 20] [--shooting]``.
 """
 
 from __future__ import annotations
@@ -105,6 +114,57 @@ def overhead(task: str, n: int, steps: int, slices: int) -> float:
     return statistics.median(ratios)
 
 
+def evaluator_ms_planning(task: str, repeats: int, timestep: float = 0.01) -> float:
+    """Median ms of one evaluator call (K x H) on a ``timestep`` planning model, from a 2 ms env's state."""
+    env = make_env(task, num_envs=1, seed=0)
+    env.reset()
+    for _ in range(5):
+        env.rand_step()
+    st = env.get_state()
+    coarse = make_env(task, num_envs=1, seed=0, timestep=timestep)
+    g = np.random.default_rng(0)
+    controls = g.uniform(env.ctrl_low, env.ctrl_high, size=(EVAL_K, EVAL_H, env.nu))
+    times = []
+    with OpenLoopEvaluator(coarse, nthread=os.cpu_count() or 1) as ev:
+        ev.evaluate(st, controls)
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            ev.evaluate(st, controls)
+            times.append(time.perf_counter() - t0)
+    env.close()
+    coarse.close()
+    return statistics.median(times) * 1e3
+
+
+def shooting(task: str, iters: int = 30, n: int = 16, sigma: float = 0.1, knots: int = 5) -> dict:
+    """See the module docstring (``--shooting``)."""
+    env = make_env(task, num_envs=1, seed=0)
+    env.reset()
+    start = env.get_state()
+    rng = np.random.default_rng(0)
+    half = 0.5 * (env.ctrl_high - env.ctrl_low)
+    nominal = np.repeat(env.ctrl[0][None], EVAL_H, axis=0)
+    hold = torch.as_tensor(env.ctrl[0][None].copy(), dtype=env.dtype)
+    wins, costs, hold_costs = 0, [], []
+    with OpenLoopEvaluator(env) as ev:
+        for _ in range(iters):
+            noise = rng.normal(0.0, sigma, size=(n, knots, env.nu)) * half
+            noise[0] = 0.0
+            cand = np.clip(nominal[None] + np.repeat(noise, EVAL_H // knots, axis=1), env.ctrl_low, env.ctrl_high)
+            best = int(np.argmin(ev.evaluate(env.get_state(), cand).costs.sum(axis=1)))
+            wins += best != 0
+            nominal = np.concatenate([cand[best][1:], cand[best][-1:]])
+            act = torch.as_tensor(cand[best][:1], dtype=env.dtype)
+            costs.append(float(env.step(TensorDict({K.ACTION: act}, batch_size=[1]))["next", K.COST][0, 0]))
+    env.set_state(start)
+    for _ in range(iters):
+        hold_costs.append(float(env.step(TensorDict({K.ACTION: hold}, batch_size=[1]))["next", K.COST][0, 0]))
+    env.close()
+    return {f"shooting_wins_{task}": wins, f"shooting_iterations_{task}": iters,
+            f"shooting_cost_{task}": round(float(np.mean(costs)), 4),
+            f"shooting_hold_cost_{task}": round(float(np.mean(hold_costs)), 4)}
+
+
 def evaluator_ratio(task: str, repeats: int) -> tuple[float, float]:
     env = make_env(task, num_envs=1, seed=0)
     env.reset()
@@ -147,8 +207,15 @@ def main() -> None:
     p.add_argument("--slices", type=int, default=5, help="timed slices per figure (median)")
     p.add_argument("--steps", type=int, default=20, help="env steps per slice")
     p.add_argument("--repeats", type=int, default=5, help="evaluator repeats (median)")
+    p.add_argument("--shooting", action="store_true", help="the random-shooting measurement instead of speed")
     args = p.parse_args()
     torch.set_num_threads(1)
+    if args.shooting:
+        out = {}
+        for task in ("ball_rolling", "object_picking"):
+            out.update(shooting(task))
+        print(json.dumps(out))
+        return
     wanted = [t for t in args.tasks.split(",") if t]
     avail = set(available_tasks())
     out: dict = {"cpu_count": os.cpu_count(), "eval_k": EVAL_K, "eval_h": EVAL_H,
@@ -163,6 +230,7 @@ def main() -> None:
         ratio, ms = evaluator_ratio(task, args.repeats)
         out[f"evaluator_ratio_{task}"] = round(ratio, 4)
         out[f"evaluator_ms_{task}"] = round(ms, 1)
+        out[f"evaluator_ms_dt10_{task}"] = round(evaluator_ms_planning(task, args.repeats), 1)
     print(json.dumps(out))
 
 

@@ -305,3 +305,22 @@ def test_emit_state_writes_get_state_rows_and_hand_q(name):
     plain = make_env(name, num_envs=1, seed=0)
     assert K.SIM_STATE not in plain.reset().keys()
     plain.close()
+
+
+@pytest.mark.parametrize("name", sorted(TASKS))
+def test_planning_timestep_model_is_stable(name):
+    """The 10 ms planning model of every task: 2 physics steps per 20 ms control step, 100 random steps (N = 2)
+    without NaN or MuJoCo instability warnings."""
+    from vqace.envs.base import UNSTABLE_WARNINGS
+
+    e = make_env(name, num_envs=2, seed=0, timestep=0.01)
+    assert e.frame_skip == 2 and e.dt == pytest.approx(0.02)
+    e.reset()
+    for _ in range(100):
+        td = e.rand_step()["next"]
+        assert torch.isfinite(td[K.OBSERVATION]).all()
+        if td[K.DONE].any():
+            e.reset(TensorDict({"_reset": td[K.DONE].clone()}, batch_size=[2]))
+    for w in UNSTABLE_WARNINGS:
+        assert e.batch.warning[:, w, 0].sum() == 0
+    e.close()

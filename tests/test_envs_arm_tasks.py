@@ -234,9 +234,8 @@ def test_cube_stacking_base_cube_stays_put_when_pushed():
     e.close()
 
 
-@pytest.mark.xfail(reason="with the hand mounted on the flange (long axis along the flange axis) the scripted "
-                   "cube grasp is not re-tuned yet: it lifts the cube in about half the draws (docs/envs.md)",
-                   strict=False)
+@pytest.mark.xfail(reason="with the hand mounted on the flange the scripted stack succeeds in about half the draws "
+                   "(5 of seeds 100-109; docs/envs.md)", strict=False)
 def test_cube_stacking_scripted_stack_fires_success():
     e = make_env("cube_stacking", num_envs=1, seed=0)
     e.reset()
@@ -368,8 +367,8 @@ def test_scripts_work_across_reset_distribution():
         e.reset()
         stacked += e.stack_by_script(0, lambda r: bool(r[K.SUCCESS][0]))[-1]
     e.close()
-    # measured with the flange mount (2026-12-17): lifted 7 of 10; the stacking script is not re-tuned for it
-    assert lifted >= 6, (lifted, stacked)
+    # measured with the flange mount (2026-12-17): lifted 7 of 10, stacked 5 of 10 (docs/envs.md)
+    assert lifted >= 6 and stacked >= 4, (lifted, stacked)
 
 
 def test_object_picking_respawn_keeps_clear_of_the_hand():

@@ -175,11 +175,13 @@ class CubeStacking(arm.ArmHandEnv):
         yaw = self._cube_grasp_yaw(env_id)
         pos = self.qpos[env_id, self._obj_qadr : self._obj_qadr + 3].copy()
         grasp = pos + np.array([0.0, 0.0, -0.005])  # slightly below the centre: the pitched palm clears the top
-        out = scripted.run_plan(self, scripted.scripted_pick_plan(self, env_id, grasp, yaw, GRASP_CTRL, lift_height=0.16),
-                           callback)
+        pitch = scripted.choose_pitch(self, env_id, grasp, yaw, lift_height=0.16)
+        plan = scripted.scripted_pick_plan(self, env_id, grasp, yaw, GRASP_CTRL, lift_height=0.16, pitch=pitch)
+        out = scripted.run_plan(self, plan, callback)
         # Closed loop once: where the cube hangs relative to the grasp site decides where the site must go.
         held = self.qpos[env_id, self._obj_qadr : self._obj_qadr + 3] - self.sensordata[env_id, self.grasp_columns]
         target = self.stacked_position(self.physics())[env_id]
         release = target - held + np.array([0.0, 0.0, 0.004])
-        out += scripted.run_plan(self, scripted.scripted_place_plan(self, env_id, release, yaw, GRASP_CTRL), callback)
+        out += scripted.run_plan(self, scripted.scripted_place_plan(self, env_id, release, yaw, GRASP_CTRL, pitch=pitch),
+                                 callback)
         return out

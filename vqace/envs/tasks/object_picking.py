@@ -222,5 +222,5 @@ class ObjectPicking(arm.ArmHandEnv):
         if np.cos(yaw - np.arctan2(pos[1] - arm.ARM_BASE_XY[1], pos[0] - arm.ARM_BASE_XY[0])) < 0:
             yaw += np.pi
         yaw = float(np.arctan2(np.sin(yaw), np.cos(yaw)))
-        return scripted.scripted_pick_plan(self, env_id, pos, yaw, GRASP_CTRL)
+        return scripted.scripted_pick_plan(self, env_id, pos, yaw, GRASP_CTRL, pitch=arm.GRASP_PITCH)
 

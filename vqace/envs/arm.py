@@ -28,9 +28,9 @@ from vqace.hand import joints as J
 
 log = logging.getLogger(__name__)
 
-#: Angle (rad) about the flange z axis from the flange x axis to the direction the palm faces. With it, a top-down
-#: grasp (palm down, fingers along world +x) is reached from Franka's ready pose by tilting the flange up to the
-#: horizontal with joint 6 and leaves joint 7 near its ready value.
+#: Angle (rad) about the flange z axis from the flange x axis to the direction the palm faces (joint 7 turns the
+#: palm about the flange axis, so this only offsets joint 7; 3 pi / 4 is the palm-down side at Franka's ready
+#: orientation of the flange frame tilted to the horizontal).
 HAND_MOUNT_ANGLE = 3 * math.pi / 4
 #: Length (m) of the mounting plate between the flange and the hand's wrist base.
 ADAPTER_LENGTH = 0.01

@@ -8,7 +8,8 @@
 Planners: ``spline`` (MuJoCo MPC's predictive sampling, the baseline), ``latent`` (the paper's latent sampling over
 a VQ-ACE tokenizer, default ``vqace.policies.vqace.REFERENCE``), ``latent-unconditional`` (the same over an
 unconditional tokenizer, default ``REFERENCE_UNCONDITIONAL``), ``vae`` (continuous latents explored as splines,
-default ``REFERENCE_VAE``). Settings come from ``recipes/mpc.yaml`` (``--config`` another file), then the flags.
+default ``REFERENCE_VAE``). Settings come from ``recipes/mpc.yaml`` (``--config`` another file: a section per planner,
+then ``TASK/PLANNER`` sections on top), then the flags.
 
 Each seed runs one episode of ``--seconds`` on ``make_env(task, seed=seed, emit_state=True)`` through TorchRL's
 ``env.rollout(policy=planner)``, then the same episode with every actuator held at its initial target (``hold``).
@@ -93,6 +94,7 @@ def planner_config(args):
     if not isinstance(sections, dict):
         raise InputError(f"{args.config}: expected one mapping per planner")
     fields = dict(sections.get(args.planner) or {})
+    fields.update(sections.get(f"{args.task}/{args.planner}") or {})  # a task's own settings of that planner
     for item in args.overrides:
         name, sep, value = item.partition("=")
         if not sep or not name:

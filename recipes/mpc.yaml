@@ -1,5 +1,6 @@
 # Planner settings of recipes/mpc.py, one section per planner (fields of vqace.policies.mpc's config classes:
-# PredictiveSamplingConfig for spline, LatentSamplingConfig for the others). The command line's --samples,
+# PredictiveSamplingConfig for spline, LatentSamplingConfig for the others), and TASK/PLANNER sections that a task
+# sets on top of its planner's section. The command line's --samples,
 # --horizon, --planning-timestep, --compute-penalty and --tokenizer override these; --set FIELD=VALUE any field.
 # Not tuned yet: the issue's grid on seeds 100-104 (docs/results.md) will replace these values.
 spline:
@@ -31,3 +32,9 @@ vae:
   other_sigma: 0.1
   other_knots: 10
   time_shift: slide
+# MJPC's default exploration (sigma 0.1 of half the ctrl range on 10 knots) moves the FR3 arm's joints (ranges
+# 1.8-3.0 rad each way) by 0.15-0.30 rad std per knot: at N = 16 the plan wanders off (1.10 of the hold cost on
+# seeds 0-2). One trial on the tuning seeds 100-102 (docs/results.md, "Sampling MPC"):
+object_picking/spline:
+  sigma: 0.03
+  num_knots: 4

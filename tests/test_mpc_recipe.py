@@ -84,3 +84,15 @@ def test_video_of_the_first_seed(recipe, capsys, tmp_path):
     assert recipe.main(TINY + ["--planner", "spline", "--seeds", "0", "1", "--no-hold", "--video", str(video)]) == 0
     assert last_json(capsys)["video"] == str(video)
     assert video.stat().st_size > 1000 and not list(tmp_path.glob("*.partial*"))
+
+
+def test_task_sections_of_the_config_file_override_the_planner_section(recipe, tmp_path):
+    cfg = tmp_path / "mpc.yaml"
+    cfg.write_text("spline:\n  sigma: 0.2\n  num_knots: 6\nobject_picking/spline:\n  sigma: 0.05\n")
+    args = recipe.parse_args(["--task", "object_picking", "--planner", "spline", "--config", str(cfg)])
+    config = recipe.planner_config(args)
+    assert (config.sigma, config.num_knots) == (0.05, 6)
+    args = recipe.parse_args(["--task", "ball_rolling", "--planner", "spline", "--config", str(cfg),
+                              "--set", "num_knots=3"])
+    config = recipe.planner_config(args)
+    assert (config.sigma, config.num_knots) == (0.2, 3)

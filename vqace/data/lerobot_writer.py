@@ -28,6 +28,7 @@ import numpy as np
 from vqace import keys as K
 from vqace.data._lerobot import lerobot_dataset_cls, skip_image_embedding_without_images
 from vqace.errors import CompatibilityError, InputError, VQACEError
+from vqace.hand import compat
 from vqace.hand import joints as J
 
 log = logging.getLogger(__name__)
@@ -245,22 +246,7 @@ class DatasetWriter:
             self.abort()
 
 
-def read_compat_record(root: str | Path) -> dict:
-    """Read a dataset's ``meta/vqace.json``.
-
-    Raises:
-        InputError: the folder is not a vqace dataset (no record) or the record is not valid JSON.
-    """
-    path = Path(root) / K.COMPAT_FILE
-    if not path.is_file():
-        raise InputError(f"{root}: not a vqace dataset (no {K.COMPAT_FILE}); write it with vqace-convert-glove")
-    try:
-        record = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(f"{path}: cannot read the compatibility record ({exc})") from None
-    if not isinstance(record, dict):
-        raise InputError(f"{path}: the compatibility record is not a JSON object")
-    return record
+read_compat_record = compat.read_compat_record  # the record's one home is vqace.hand.compat
 
 
 def check_dataset_compat(

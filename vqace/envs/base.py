@@ -73,6 +73,7 @@ from vqace import keys as K
 from vqace.errors import CompatibilityError, InputError
 from vqace.hand import joints as J
 from vqace.hand import model as hand_model
+from vqace.hand.compat import check_compatible
 from vqace.envs import costs, scene
 
 log = logging.getLogger(__name__)
@@ -493,40 +494,32 @@ class HandEnv(EnvBase):
         manipulation tasks); for a position actuator ``(ctrl - q) - (kv / kp) qdot`` (rad) until the force clamps."""
         return self.actuator_force(phys) / self.model.actuator_gainprm[:, 0]
 
+    @property
+    def joint_names(self) -> list[str]:
+        """The hand's actuator names, in ``ctrl`` order."""
+        return [self.model.actuator(i).name for i in range(J.NUM_JOINTS)]
+
+    @property
+    def control_hz(self) -> float:
+        """Control steps per second of simulated time (``1 / dt``)."""
+        return 1.0 / self.dt
+
     def check_compatible(self, artefact, where: str | None = None) -> None:
-        """Refuse a tokenizer / dataset whose joint names or order differ from this env's hand.
+        """Refuse a tokenizer / dataset whose joint names, their order or fps differ from this env's hand and rate.
 
         Args:
-            artefact: a list of joint names; a compatibility record (``vqace.hand.joints.compat_record``, a dict
-                with ``joint_names``); an object with ``joint_names`` or ``config.joint_names`` (a tokenizer
-                config, a tokenizer); or a dataset folder (its ``meta/vqace.json`` is read).
-            where: what it is, for the message (default: the folder, or the object's type).
+            artefact: a list of joint names; a compatibility record (``vqace.hand.compat.compat_record``, a dict
+                with ``joint_names`` and ``fps``); an object with ``config.joint_names`` / ``config.fps`` (a
+                tokenizer or its config); or a dataset folder (its ``meta/vqace.json`` is read). See
+                :func:`vqace.hand.compat.check_compatible`.
+            where: what it is, for the message (default: the record's path, or the object's type).
 
         Raises:
-            CompatibilityError: the names or their order differ, or ``artefact`` carries no joint names.
+            CompatibilityError: the names, their order or the fps differ, or ``artefact`` carries no joint names.
             InputError: a dataset folder without a readable compatibility record.
         """
-        if isinstance(artefact, (str, Path)):
-            from vqace.data.lerobot_writer import read_compat_record
-
-            where = where or str(artefact)
-            artefact = read_compat_record(artefact)
-        where = where or type(artefact).__name__
-        if isinstance(artefact, dict):
-            names = artefact.get("joint_names")
-        elif hasattr(artefact, "joint_names"):
-            names = artefact.joint_names
-        elif hasattr(getattr(artefact, "config", None), "joint_names"):
-            names = artefact.config.joint_names
-        else:
-            names = artefact
-        if names is None or isinstance(names, str) or not hasattr(names, "__iter__"):
-            raise CompatibilityError(f"{where}: carries no joint names to check against the env's hand")
-        names = list(names)
-        J.check_joint_names(names, where)
-        env_names = [self.model.actuator(i).name for i in range(J.NUM_JOINTS)]
-        if names != env_names:
-            raise CompatibilityError(f"{where}: joint names/order {names} differ from the env's {env_names}")
+        check_compatible(artefact, joint_names=self.joint_names, fps=self.control_hz, where=where,
+                         against=f"the {self.NAME} env's")
 
     # ------------------------------------------------------------------ TorchRL plumbing
     def _set_seed(self, seed: int | None) -> None:

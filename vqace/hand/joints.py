@@ -88,24 +88,6 @@ def clip_to_range(q: np.ndarray) -> np.ndarray:
     return np.clip(q, CTRL_LOW, CTRL_HIGH)
 
 
-def compat_record(fps: float, hand_model_hash: str | None = None) -> dict:
-    """The compatibility record a dataset / checkpoint carries so later stages can check it."""
-    return {
-        "format_version": FORMAT_VERSION,
-        "convention": CONVENTION,
-        "joint_names": list(JOINT_NAMES),
-        "ctrlrange": CTRL_RANGE.tolist(),
-        "fps": float(fps),
-        "hand_model_hash": hand_model_hash,
-    }
-
-
-def check_joint_names(names, where: str) -> None:
-    """Raise :class:`vqace.errors.CompatibilityError` if ``names`` differ from the joint table (order included)."""
-    from vqace.errors import CompatibilityError
-
-    names = list(names)
-    if names != list(JOINT_NAMES):
-        raise CompatibilityError(
-            f"{where}: joint names/order {names} do not match the hand's {list(JOINT_NAMES)}"
-        )
+# The compatibility record and the joint-name check live in vqace.hand.compat (one home for every such check);
+# they are re-exported here for the callers that know them by this module.
+from vqace.hand.compat import check_joint_names, compat_record  # noqa: E402,F401

@@ -18,7 +18,7 @@ Folding the biases in saves a pass too: ``addmm`` first copies the bias into its
 gradients) come out of the backward pass that already reads the gradient, summed over fixed blocks of rows, so
 they do not depend on the thread count either.
 
-As everywhere in :func:`~vqace.policies.vqace.modeling_vqace.layer_forward`, ``keep`` is 0/1 and the inverted
+As everywhere in :func:`~vqace.policies.vqace.layers.layer_forward`, ``keep`` is 0/1 and the inverted
 dropout's ``1 / (1 - p)`` is folded into the next weight. An element is kept when its 32-bit hash is at least
 ``round(p * 2^32)``: the drop probability is ``p`` to 2^-32, and the masks do not depend on the thread count.
 Each call draws its 64-bit seed from torch's default generator, so ``torch.manual_seed`` and the training

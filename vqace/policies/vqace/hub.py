@@ -27,6 +27,7 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from vqace.errors import CompatibilityError, InputError
+from vqace.hand.compat import check_compatible
 from vqace.policies.vqace.configuration_vqace import VQACEConfig
 
 if TYPE_CHECKING:
@@ -259,9 +260,8 @@ def from_pretrained(cls, pretrained_model_name_or_path: str | Path, *, revision:
         if kind != MODEL_TYPE:
             raise InputError(f"{cfg_path}: type {kind!r} is not a VQ-ACE tokenizer (expected {MODEL_TYPE!r})")
     config = VQACEConfig.from_dict(data, where=str(cfg_path))
-    if expected_joint_names is not None and list(expected_joint_names) != config.joint_names:
-        raise CompatibilityError(f"{cfg_path}: joint names/order {config.joint_names} do not match the "
-                                 f"expected {list(expected_joint_names)}")
+    if expected_joint_names is not None:
+        check_compatible(config, joint_names=list(expected_joint_names), where=str(cfg_path), against="the expected")
     try:
         state = load_file(str(w_path))
     except Exception as exc:  # safetensors raises its own error types for corrupt files

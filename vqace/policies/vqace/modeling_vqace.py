@@ -27,6 +27,7 @@ from torch import Tensor, nn
 
 from vqace import keys
 from vqace.errors import CompatibilityError, ShapeError
+from vqace.hand.compat import check_compatible
 from vqace.policies.vqace.configuration_vqace import VQACEConfig
 from vqace.policies.vqace.layers import build_stack, run_stack
 from vqace.policies.vqace.quantizers import build_quantizer
@@ -434,12 +435,8 @@ class VQACETokenizer(nn.Module, PyTorchModelHubMixin, library_name="vqace", lice
             fps: Its control rate, checked when given.
             where: Name of that dataset or env, for the message.
         """
-        names = list(joint_names)
-        if names != self.config.joint_names:
-            raise CompatibilityError(f"{where}: joint names/order {names} do not match the tokenizer's "
-                                     f"{self.config.joint_names}")
-        if fps is not None and abs(float(fps) - self.config.fps) > 1e-6:
-            raise CompatibilityError(f"{where}: fps {fps} does not match the tokenizer's {self.config.fps}")
+        check_compatible({"joint_names": list(joint_names), "fps": fps}, joint_names=self.config.joint_names,
+                         fps=self.config.fps, where=where, against="the tokenizer's")
 
     # ------------------------------------------------------------------ hub (PyTorchModelHubMixin's API)
     def save_pretrained(self, save_directory: str | Path, *, extra: dict | None = None, repo_id: str | None = None,

@@ -50,6 +50,9 @@ VARIANTS = {  # name -> (TrainConfig fields, checkpoint flag)
     "VQ-ACE per-token codebooks": ({"conditional": True, "quantizer": "ema_vq",
                                     "model": {"codebook_per_token": True}}, "per_token_checkpoint"),
     "VQ-ACE continuous (VAE)": ({"conditional": True, "quantizer": "vae"}, "vae_checkpoint"),
+    # the options of the shipped reference tokenizers (recipes/train_reference.py): causal encoder, residual decoding
+    "VQ-ACE causal + residual": ({"conditional": True, "quantizer": "ema_vq",
+                                  "model": {"encoder_causal": True, "decode_residual": True}}, "prior_checkpoint"),
 }
 
 
@@ -61,6 +64,7 @@ def parse_args(argv):
     p.add_argument("--unconditional-checkpoint", help="trained unconditional VQ-ACE")
     p.add_argument("--per-token-checkpoint", help="trained VQ-ACE with one codebook per token position")
     p.add_argument("--vae-checkpoint", help="trained continuous VAE variant")
+    p.add_argument("--prior-checkpoint", help="trained VQ-ACE with a causal encoder and residual decoding")
     p.add_argument("--preset", default="small", choices=sorted(PRESETS), help="for variants trained here")
     p.add_argument("--steps", type=int, help="training steps of variants trained here (default: the preset's)")
     p.add_argument("--device", default="cpu")
@@ -235,7 +239,8 @@ def main(argv=None) -> int:
             if path:
                 model = load_variant(path, split, table)
             else:
-                slug = name.lower().replace(" ", "_").replace("(", "").replace(")", "").replace("-", "")
+                slug = name.lower().replace(" + ", "_").replace(" ", "_")
+                slug = slug.replace("(", "").replace(")", "").replace("-", "")
                 slug = slug if len(seeds) == 1 else f"{slug}_s{seed}"
                 cfg = TrainConfig(dataset=table.source, output_dir=str(out / "models" / slug), preset=args.preset,
                                   steps=args.steps, device=args.device, seed=seed, checkpoint_every=0, **fields)

@@ -33,8 +33,10 @@ def test_eval_trains_variants_and_compares_at_equal_bits(synthetic_dataset, tmp_
     res = json.loads((out / "results.json").read_text())
     rows = {r["method"]: r for r in res["rows"]}
     assert set(rows) == {"VQ-ACE", "VQ-ACE unconditional", "VQ-ACE per-token codebooks", "VQ-ACE continuous (VAE)",
+                         "VQ-ACE causal + residual",
                          "k-means", "PCA", "DCT (FAST-style)", "hold q_t"}
-    for name in ("VQ-ACE", "VQ-ACE unconditional", "VQ-ACE per-token codebooks", "PCA", "DCT (FAST-style)"):
+    for name in ("VQ-ACE", "VQ-ACE unconditional", "VQ-ACE per-token codebooks", "VQ-ACE causal + residual", "PCA",
+                 "DCT (FAST-style)"):
         assert rows[name]["bits"] == 10.0, name
     assert rows["VQ-ACE continuous (VAE)"]["bits"] is None and rows["hold q_t"]["bits"] == 0.0
     # few training windows: k-means falls back to n_train/2 centroids and says so
@@ -67,7 +69,8 @@ def test_eval_reuses_a_checkpoint_and_its_split(synthetic_dataset, tmp_path):
     out = tmp_path / "eval"
     rc = eval_tokenizer.main(["--dataset", str(synthetic_dataset), "--output-dir", str(out), "--checkpoint",
                               str(run.model_dir), "--skip-variants", "VQ-ACE unconditional",
-                              "VQ-ACE per-token codebooks", "VQ-ACE continuous (VAE)", "--plot-seconds", "1"])
+                              "VQ-ACE per-token codebooks", "VQ-ACE continuous (VAE)", "VQ-ACE causal + residual",
+                              "--plot-seconds", "1"])
     assert rc == 0
     res = json.loads((out / "results.json").read_text())
     assert res["split"] == split and res["split_source"].startswith("from ")
@@ -94,7 +97,7 @@ def test_eval_over_seeds_on_named_held_out_files(synthetic_dataset, tmp_path):
     rc = eval_tokenizer.main(["--dataset", str(ds), "--output-dir", str(out), "--preset", "tiny", "--steps", "8",
                               "--seeds", "0", "1", "--val-sources", "rec1.bvh", "rec3.bvh", "--skip-variants",
                               "VQ-ACE unconditional", "VQ-ACE per-token codebooks", "VQ-ACE continuous (VAE)",
-                              "--plot-seconds", "1"])
+                              "VQ-ACE causal + residual", "--plot-seconds", "1"])
     assert rc == 0
     res = json.loads((out / "results.json").read_text())
     assert res["split"] == {"train": [0, 2], "val": [1, 3]} and res["seeds"] == [0, 1]

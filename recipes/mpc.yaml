@@ -38,3 +38,13 @@ vae:
 object_picking/spline:
   sigma: 0.03
   num_knots: 4
+# the latent planners explore the arm with the same splines as the baseline (not run on object picking yet)
+object_picking/latent:
+  other_sigma: 0.03
+  other_knots: 4
+object_picking/latent-unconditional:
+  other_sigma: 0.03
+  other_knots: 4
+object_picking/vae:
+  other_sigma: 0.03
+  other_knots: 4

@@ -23,3 +23,16 @@ class MissingDependencyError(VQACEError):
 
 class ShapeError(InputError, ValueError):
     """An array or tensor argument has the wrong shape, dtype or value range. The message names the argument."""
+
+
+def reject_unknown_fields(cls, data, where: str, noun: str = "field", known_noun: str = "known") -> None:
+    """Raise :class:`InputError` naming the first key of ``data`` that is not a field of the dataclass ``cls``.
+
+    The one check behind every config's ``from_dict`` (a typo in a JSON / YAML file fails at once, naming it).
+    """
+    import dataclasses
+
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise InputError(f"{where}: unknown {noun} {unknown[0]!r} ({known_noun}: {sorted(known)})")

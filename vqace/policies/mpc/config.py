@@ -13,7 +13,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from vqace.errors import InputError
+from vqace.errors import InputError, reject_unknown_fields
 from vqace.policies.mpc.splines import INTERPOLATIONS
 
 #: Ways the latent plan follows time, see :class:`LatentSamplingConfig`.
@@ -96,10 +96,7 @@ class PlannerConfig:
         where = where or cls.__name__
         if not isinstance(data, dict):
             raise InputError(f"{where}: expected a mapping of config fields, got {type(data).__name__}")
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise InputError(f"{where}: unknown field {unknown[0]!r} (known: {sorted(known)})")
+        reject_unknown_fields(cls, data, where)
         try:
             return cls(**data)
         except InputError as exc:

@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from vqace.errors import InputError
+from vqace.errors import InputError, reject_unknown_fields
 from vqace.hand import joints as _joints
 
 #: Version of the checkpoint layout (config.json + model.safetensors). Bump when the state dict changes meaning.
@@ -257,10 +257,7 @@ class VQACEConfig:
         """
         if not isinstance(data, dict):
             raise InputError(f"{where}: expected a JSON object of config fields, got {type(data).__name__}")
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise InputError(f"{where}: unknown config field {unknown[0]!r} (known fields: {sorted(known)})")
+        reject_unknown_fields(cls, data, where, noun="config field", known_noun="known fields")
         if "format_version" in data and "position_scheme" not in data:
             # a config.json from before position_scheme existed: its weights were trained with the input scheme
             data = {**data, "position_scheme": "input"}

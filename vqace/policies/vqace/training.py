@@ -44,7 +44,7 @@ import torch.distributed as dist
 
 from vqace import keys as K
 from vqace.demo import DEFAULT_DATASET
-from vqace.errors import InputError
+from vqace.errors import InputError, reject_unknown_fields
 from vqace.hand import joints as J
 from vqace.policies.vqace.configuration_vqace import VQACEConfig
 from vqace.policies.vqace.data import (
@@ -185,13 +185,10 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], where: str = "TrainConfig") -> TrainConfig:
-        known = {f.name for f in dataclasses.fields(cls)}
         if "lr_step" in data:
             raise InputError(f"{where}: field 'lr_step' (StepLR stepped every optimiser step) is gone; use "
                              "'lr_step_epochs' (StepLR stepped once per epoch)")
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise InputError(f"{where}: unknown field {unknown[0]!r} (known: {sorted(known)})")
+        reject_unknown_fields(cls, data, where)
         return cls(**data)
 
 

@@ -44,3 +44,6 @@ MPC_TOKENS = ("mpc", "tokens")  # (N, m) int64 the chosen plan's tokens (latent 
 MPC_LATENTS = ("mpc", "latents")  # (N, m, D) the chosen plan's continuous latents (VAE tokenizer)
 MPC_PLANNING_MS = ("mpc", "planning_ms")  # (N, 1) wall time of the iteration that made the plan (ms)
 MPC_REPLANNED = ("mpc", "replanned")  # (N, 1) bool, True where this step ran a planning iteration
+CHUNK_ACTION = "chunk_action"  # (N, 11) nominal a_t of the current action chunk (ChunkedActionTransform)
+CHUNK_SELECT = "chunk_select"  # (N, K) chunk-selection state x_s (ChunkedActionTransform)
+CHUNK_TRIGGER = "chunk_trigger"  # (N, 1) bool, True where the step decoded a new chunk (ChunkedActionTransform)

@@ -137,6 +137,12 @@ def padded(values: np.ndarray, steps: int) -> np.ndarray:
     return np.concatenate([values, np.full(steps - len(values), values[-1])])
 
 
+def episode_env(task: str, seed: int, steps: int, control_hz: float):
+    """The env of one episode: ``task`` from the reset draw of ``seed``, ``steps`` long, emitting its state."""
+    return TransformedEnv(make_env(task, num_envs=1, seed=seed, emit_state=True, max_episode_steps=steps,
+                                   control_hz=control_hz), InitTracker())
+
+
 def run_episode(env, policy, steps: int, bar, metric=None, frames: list | None = None):
     """One episode through TorchRL's ``env.rollout``; returns the rollout and the per-step task metric."""
     values = []
@@ -305,8 +311,7 @@ def run_all(args, planner, config, steps, metric, runs, frames, ms, dataset, tot
     rule = SUCCESS_RULES.get(args.task, "final")
     with tqdm(total=total, desc=f"{args.task} {args.planner} N={args.samples}", unit="step") as bar:
         for i, seed in enumerate(args.seeds):
-            env = TransformedEnv(make_env(args.task, num_envs=1, seed=seed, emit_state=True,
-                                          max_episode_steps=steps, control_hz=config.control_hz), InitTracker())
+            env = episode_env(args.task, seed, steps, config.control_hz)
             planner.reset_plans()
             planner.rng = np.random.default_rng(seed)
             td, values = run_episode(env, planner, steps, bar, metric, frames if i == 0 else None)

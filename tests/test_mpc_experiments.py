@@ -1,0 +1,127 @@
+"""recipes/mpc_experiments.py on a tiny grid: the JSONL rows, resume, shards, the figures and tables, refusals."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+RECIPES = Path(__file__).resolve().parents[1] / "recipes"
+# a 4-step horizon keeps every planning iteration to a few ms
+TINY_CONFIG = "spline:\n  horizon: 0.04\n  num_knots: 2\n  sigma: 0.1\n"
+TINY = ["--task", "ball_rolling", "--planners", "spline", "--seconds", "0.1", "--nthread", "1"]
+
+
+@pytest.fixture(scope="module")
+def exp():
+    spec = importlib.util.spec_from_file_location("mpc_experiments", RECIPES / "mpc_experiments.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its dataclasses look their module up while the file runs
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture()
+def tiny(tmp_path):
+    config = tmp_path / "tiny.yaml"
+    config.write_text(TINY_CONFIG)
+    return TINY + ["--config", str(config)]
+
+
+def n4(argv: list[str]) -> list[str]:
+    return argv + ["--samples", "4"]
+
+
+def last_json(capsys) -> dict:
+    return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+
+
+def rows(folder: Path) -> list[dict]:
+    return [json.loads(line) for line in (folder / "results.jsonl").read_text().splitlines()]
+
+
+def test_a_cell_is_the_mpc_recipe_episode_and_a_rerun_resumes(exp, tiny, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert exp.main(["--experiment", "nsweep", "--seeds", "0", "--output-dir", str(out)] + n4(tiny)) == 0
+    summary = last_json(capsys)
+    assert summary["ran"] == 2 and summary["skipped"] == 0
+    hold, spline = rows(out)
+    assert hold["planner"] == "hold" and spline["planner"] == "spline" and spline["samples"] == 4
+    assert spline["iterations"] == 5 and spline["planning_ms"] > 0 and spline["config"]["horizon"] == 0.04
+    assert spline["planning_timestep"] == 0.01 and spline["config"]["planning_timestep"] == 0.01
+    # the same episode through recipes/mpc.py itself: same planner cost, same hold cost
+    config = tiny[tiny.index("--config") + 1]
+    assert exp.mpc.main(["--task", "ball_rolling", "--planner", "spline", "--samples", "4", "--seconds", "0.1",
+                         "--seeds", "0", "--nthread", "1", "--planning-timestep", "0.01", "--config", config]) == 0
+    ref = last_json(capsys)
+    assert spline["cost"] == pytest.approx(ref["mean_cost"], rel=1e-9)
+    assert hold["cost"] == pytest.approx(ref["hold_cost"], rel=1e-9)
+    assert spline["task_metric"] == pytest.approx(ref["task_metric"], rel=1e-9)
+    # resume: nothing runs again, the file is unchanged
+    before = (out / "results.jsonl").read_text()
+    assert exp.main(["--experiment", "nsweep", "--seeds", "0", "--output-dir", str(out)] + n4(tiny)) == 0
+    summary = last_json(capsys)
+    assert summary["ran"] == 0 and summary["skipped"] == 2
+    assert (out / "results.jsonl").read_text() == before
+
+
+def test_shards_split_the_cells(exp, tiny, tmp_path, capsys):
+    base = ["--experiment", "nsweep", "--samples", "4", "5", "--seeds", "0", "1", "--output-dir", str(tmp_path)]
+    full = exp.shard(exp.enumerate_cells(exp.parse_args(base + tiny)), None)
+    parts = [exp.shard(exp.enumerate_cells(exp.parse_args(base + tiny)), f"{i}/3") for i in range(3)]
+    keys = [c.key for part in parts for c in part]
+    assert len(full) == 6 and sorted(keys) == sorted(c.key for c in full) and len(set(keys)) == len(keys)
+    assert all(parts)
+    # two shards run into one folder make the same rows as one run
+    out = tmp_path / "sharded"
+    for i in range(2):
+        assert exp.main(base[:-1] + [str(out), "--shard", f"{i}/2"] + tiny) == 0
+    assert sorted(r["key"] for r in rows(out)) == sorted(c.key for c in full)
+
+
+def test_full_presets_enumerate_the_issue_grids(exp, tmp_path):
+    def cells(*extra):
+        return exp.enumerate_cells(exp.parse_args(["--output-dir", str(tmp_path), *extra]))
+
+    nsweep = [c for c in cells("--experiment", "nsweep") if c.planner != "hold"]
+    assert len(nsweep) == 2 * 2 * 5 * 7 and {c.planning_timestep for c in nsweep} == {0.01}
+    assert {c.seconds for c in nsweep if c.task == "object_picking"} == {10.0}
+    quick = [c for c in cells("--experiment", "nsweep", "--quick") if c.planner != "hold"]
+    assert len(quick) == 2 * 2 * 3 * 3 and {c.seconds for c in quick} == {2.0}
+    penalty = [c for c in cells("--experiment", "penalty") if c.planner != "hold"]
+    assert len(penalty) == 2 * 4 * 10 and {c.compute_penalty for c in penalty} == {1.0}
+    assert {c.samples for c in penalty} == {40}
+    tune = [c for c in cells("--experiment", "tune") if c.planner != "hold"]
+    assert len(tune) == 5 * (6 + 6 + 4) and {c.seed for c in tune} == set(range(100, 105))
+    timestep = [c for c in cells("--experiment", "timestep") if c.planner != "hold"]
+    assert {c.planning_timestep for c in timestep} == {0.002, 0.01} and len(timestep) == 2 * 2 * 3
+
+
+def test_plot_writes_the_figures_and_the_table(exp, tiny, tmp_path, capsys):
+    out, img = tmp_path / "run", tmp_path / "img"
+    for experiment in ("nsweep", "penalty"):
+        assert exp.main(["--experiment", experiment, "--seeds", "0", "1", "--output-dir", str(out)] + n4(tiny)) == 0
+    capsys.readouterr()
+    assert exp.main(["--plot", "--output-dir", str(out), "--plot-dir", str(img)]) == 0
+    text = capsys.readouterr().out
+    summary = json.loads(text.strip().splitlines()[-1])
+    assert sorted(Path(p).name for p in summary["plots"]) == ["mpc_nsweep.png", "mpc_penalty.png"]
+    assert all(Path(p).stat().st_size > 1000 for p in summary["plots"])
+    lines = [line for line in text.splitlines() if line.startswith("| nsweep") or line.startswith("| penalty")]
+    assert len(lines) == 2 and "| 2 |" in lines[0]  # one line per experiment, two seeds each
+    assert not list(img.glob("*.partial.png"))
+
+
+def test_torn_line_is_skipped_and_bad_shard_is_one_line(exp, tiny, tmp_path, capsys):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "results.jsonl").write_text('{"key": "x", "planner": "hold"')
+    assert exp.read_results(out / "results.jsonl") == []
+    exp.append_row(out / "results.jsonl", {"key": "y"})  # the next row starts a line of its own
+    assert exp.read_results(out / "results.jsonl") == [{"key": "y"}]
+    assert exp.main(["--experiment", "nsweep", "--output-dir", str(out), "--shard", "3/2"] + n4(tiny)) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--shard" in err[0]

@@ -142,8 +142,6 @@ def install(run: dict, name: str, fields: dict, args, root: Path) -> Path:
         "split": file_split(root),
         "metrics": {"held_out_val_l1": run["val_l1"], "held_out_hold_l1": run["hold_l1"],
                     "held_out_ratio_to_hold": run["ratio_to_hold"], "distinct_sequences": run["distinct_sequences"]},
-        "held_out_val_l1": run["val_l1"], "held_out_hold_l1": run["hold_l1"],
-        "held_out_ratio_to_hold": run["ratio_to_hold"], "distinct_sequences": run["distinct_sequences"],
     }
     model.save_pretrained(tmp, extra=extra)
     digest = content_hash(tmp)

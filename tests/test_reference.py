@@ -33,8 +33,10 @@ def test_reference_loads_and_its_card_names_its_weights_data_and_score(name):
     for names in HELD_OUT.values():
         for n in names:
             assert n in card
-    ratio = record["held_out_ratio_to_hold"]
-    assert ratio == pytest.approx(record["held_out_val_l1"] / record["held_out_hold_l1"])
+    m = record["metrics"]
+    assert not {"held_out_val_l1", "held_out_ratio_to_hold"} & set(record)  # the figures live once, under metrics
+    ratio = m["held_out_ratio_to_hold"]
+    assert ratio == pytest.approx(m["held_out_val_l1"] / m["held_out_hold_l1"])
     assert f"{ratio:.3f}" in card
     # published files carry no local paths or user names
     for f in path.iterdir():
@@ -78,8 +80,8 @@ def test_reference_score_on_the_held_out_files_is_the_cards(tmp_path):
     tok = VQACETokenizer.from_pretrained(REFERENCE)
     m = evaluate_tokenizer(tok, ChunkWindows(table, table.episodes, tok.config.chunk_size))
     record = json.loads((Path(REFERENCE) / "training.json").read_text())
-    assert m["hold_l1"] == pytest.approx(record["held_out_hold_l1"], rel=1e-4)
-    assert m["val_l1"] / m["hold_l1"] == pytest.approx(record["held_out_ratio_to_hold"], rel=1e-3)
+    assert m["hold_l1"] == pytest.approx(record["metrics"]["held_out_hold_l1"], rel=1e-4)
+    assert m["val_l1"] / m["hold_l1"] == pytest.approx(record["metrics"]["held_out_ratio_to_hold"], rel=1e-3)
 
 
 def test_docs_reference_snippet_runs(capsys):

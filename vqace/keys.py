@@ -52,3 +52,6 @@ REWARD_TERMS = "reward_terms"  # nested: one (N, 1) entry per reward term (HandE
 PREV_ACTION = "prev_action"  # (N, nu) the applied control normalised to [-1, 1] of each ctrl range (RL tasks)
 GOAL_RELATIVE = "goal_relative"  # (N, G') goal relative to the object: quat diff (reorientation), position (stacking)
 FINGERTIP_POS = "fingertip_pos"  # (N, 15) the five fingertip bodies' positions, world frame, thumb first (RL tasks)
+POLICY_OBSERVATION = "policy_observation"  # (N, D) the PPO actor's / critic's inputs, concatenated and normalised
+EPISODE_REWARD = "episode_reward"  # (N, 1) return so far of the episode (TorchRL RewardSum's key)
+STEP_COUNT = "step_count"  # (N, 1) int64 steps so far of the episode (TorchRL StepCounter's key)

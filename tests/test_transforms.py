@@ -1,0 +1,350 @@
+"""The RL action transforms (vqace.envs.transforms): the plain mapping, the chunk-selection equations against a slow
+per-env reference, specs, batched decoding, state save / restore, tokenizer checks, ParallelEnv and collectors."""
+
+from __future__ import annotations
+
+import copy
+import functools
+
+import numpy as np
+import pytest
+import torch
+from torchrl.envs import ParallelEnv, TransformedEnv
+from torchrl.envs.utils import check_env_specs, step_mdp
+
+from vqace import keys as K
+from vqace.envs import ChunkedActionTransform, PlainActionTransform, make_env
+from vqace.errors import CompatibilityError, InputError
+from vqace.policies.vqace import REFERENCE, REFERENCE_VAE, VQACETokenizer
+
+H = 11  # hand actuators
+
+
+@pytest.fixture(scope="module")
+def tokenizer():
+    return VQACETokenizer.from_pretrained(REFERENCE)
+
+
+def _env(task, transform, num_envs=4, seed=0):
+    return TransformedEnv(make_env(task, num_envs=num_envs, seed=seed, nthread=1), transform)
+
+
+def _random_actions(gen, n, low, high, overshoot=1.2):
+    """Uniform actions a little beyond the spec (the transforms must clip them)."""
+    mid, half = (low + high) / 2, (high - low) / 2
+    return mid + overshoot * half * (2 * torch.rand(n, low.shape[-1], generator=gen) - 1)
+
+
+# ---------------------------------------------------------------------------------------------- plain arm
+@pytest.mark.parametrize("ma", [1.0, 0.3])
+def test_plain_maps_to_ctrlrange_with_moving_average(ma):
+    env = _env("cube_stacking", PlainActionTransform(moving_average=ma), num_envs=3)
+    base = env.base_env
+    low, high = torch.as_tensor(base.ctrl_low), torch.as_tensor(base.ctrl_high)
+    assert env.action_spec.shape == (3, base.nu) and base.nu > H
+    assert torch.equal(env.action_spec.space.low, -torch.ones(3, base.nu))
+    td = env.reset()
+    u_prev = torch.as_tensor(base.ctrl.copy())  # the reset targets
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(5):
+        a = _random_actions(gen, 3, -torch.ones(base.nu), torch.ones(base.nu)).float()
+        td[K.ACTION] = a
+        td = env.step(td)
+        assert torch.equal(td[K.ACTION], a)  # the policy's action stays in the output, unmapped
+        td = step_mdp(td)
+        a = a.double().clamp(-1, 1)
+        target = low + (a + 1) / 2 * (high - low)
+        expected = torch.minimum(torch.maximum(ma * target + (1 - ma) * u_prev, low), high)
+        assert torch.allclose(torch.as_tensor(base.ctrl), expected, atol=1e-5)
+        u_prev = expected
+
+
+def test_plain_extremes_hit_the_range_ends():
+    env = _env("cube_reorientation", PlainActionTransform(), num_envs=2)
+    td = env.reset()
+    td[K.ACTION] = torch.stack([-torch.ones(H), torch.ones(H)])
+    env.step(td)
+    assert np.allclose(env.base_env.ctrl[0], env.base_env.ctrl_low, atol=1e-6)
+    assert np.allclose(env.base_env.ctrl[1], env.base_env.ctrl_high, atol=1e-6)
+
+
+# ---------------------------------------------------------------------------------------------- specs
+@pytest.mark.parametrize("task", ["cube_reorientation", "cube_stacking"])
+def test_specs(task, tokenizer):
+    check_env_specs(_env(task, PlainActionTransform(moving_average=0.5)))
+    env = _env(task, ChunkedActionTransform(tokenizer, u_max=0.25, seed=0))
+    check_env_specs(env)
+    nu, k = env.base_env.nu, tokenizer.config.codebook_size
+    spec = env.action_spec
+    assert spec.shape == (4, nu + k)
+    assert torch.equal(spec.space.low[0], torch.cat([-torch.ones(nu), torch.full((k,), -0.25)]))
+    assert torch.equal(spec.space.high[0], -spec.space.low[0])
+    obs = env.observation_spec
+    assert obs[K.CHUNK_ACTION].shape == (4, H) and obs[K.CHUNK_SELECT].shape == (4, k)
+    assert obs[K.CHUNK_TRIGGER].dtype == torch.bool
+
+
+# ---------------------------------------------------------------------------------------------- the equations
+class _Reference:
+    """The paper's chunk-selection dynamics, one env at a time, written out plainly."""
+
+    def __init__(self, tokenizer, low, high, delta_max, u_max, seed, moving_average=1.0):
+        self.tok, self.low, self.high = tokenizer, low, high
+        self.delta_max, self.u_max, self.ma = delta_max, u_max, moving_average
+        self.k, self.steps = tokenizer.config.codebook_size, tokenizer.config.short_chunk_steps
+        self.gen = torch.Generator().manual_seed(seed)
+        self.envs = {}
+
+    def reset(self, i, ctrl, q):
+        self.envs[i] = {
+            "chunk": [ctrl[:H].clone() for _ in range(self.steps)],
+            "pos": 0,
+            "x": torch.rand(1, self.k, generator=self.gen)[0],
+            "u_prev": ctrl.clone(),
+            "q": q.clone(),
+            "trigger": False,
+        }
+
+    def step(self, i, action):
+        e = self.envs[i]
+        nu = len(self.low)
+        delta = self.delta_max * action[:H].clamp(-1, 1)
+        hand = e["chunk"][e["pos"]] + delta
+        u = torch.empty(nu)
+        for j in range(H):
+            u[j] = min(max(hand[j], self.low[j]), self.high[j])
+        for j in range(H, nu):  # the arm: the plain mapping with its moving average
+            a = min(max(float(action[j]), -1.0), 1.0)
+            target = self.low[j] + (a + 1) / 2 * (self.high[j] - self.low[j])
+            target = self.ma * target + (1 - self.ma) * e["u_prev"][j]
+            u[j] = min(max(target, self.low[j]), self.high[j])
+        e["u_prev"] = u.clone()
+        u_s = action[nu:].clamp(-self.u_max, self.u_max)
+        s = e["x"] + u_s
+        if float(s.max()) > 1.0:
+            code = int(torch.argmax(s))
+            chunk = self.tok.decode_short(e["q"][None], torch.tensor([code]))[0]
+            e["chunk"] = [chunk[t] for t in range(self.steps)]
+            e["x"] = torch.rand(1, self.k, generator=self.gen)[0]
+            e["pos"] = 0
+            e["trigger"] = True
+        else:
+            e["x"] = s
+            e["pos"] = min(e["pos"] + 1, self.steps - 1)
+            e["trigger"] = False
+        return u
+
+    def observe(self, i, q):
+        e = self.envs[i]
+        e["q"] = q.clone()
+        return e["chunk"][e["pos"]], e["x"], e["trigger"]
+
+
+@pytest.mark.parametrize("task,ma", [("cube_reorientation", 1.0), ("cube_stacking", 0.5)])
+def test_chunked_against_per_env_reference(task, ma, tokenizer, monkeypatch):
+    n, seed, steps = 5, 7, 100
+    calls = []
+    decode = tokenizer.decode_short
+
+    def counting(q, index, *args, **kwargs):
+        calls.append(int(index.shape[0]))
+        return decode(q, index, *args, **kwargs)
+
+    transform = ChunkedActionTransform(tokenizer, delta_max=0.15, u_max=0.3, moving_average=ma, seed=seed)
+    env = _env(task, transform, num_envs=n, seed=1)
+    base = env.base_env
+    low, high = torch.as_tensor(base.ctrl_low).float(), torch.as_tensor(base.ctrl_high).float()
+    ref = _Reference(tokenizer, low, high, 0.15, 0.3, seed, moving_average=ma)
+    monkeypatch.setattr(tokenizer, "decode_short", counting)  # the reference decodes before the transform sees it
+
+    def check(td, where):
+        for i in range(n):
+            a, x, trig = ref.observe(i, td[K.HAND_QPOS][i])
+            assert torch.allclose(td[K.CHUNK_ACTION][i], a, atol=1e-5), f"{where}: chunk_action of env {i}"
+            assert torch.allclose(td[K.CHUNK_SELECT][i], x, atol=1e-6), f"{where}: chunk_select of env {i}"
+            assert bool(td[K.CHUNK_TRIGGER][i]) == trig, f"{where}: chunk_trigger of env {i}"
+
+    td = env.reset()
+    ctrl = torch.as_tensor(base.ctrl).float()
+    for i in range(n):
+        ref.reset(i, ctrl[i], td[K.HAND_QPOS][i])
+    check(td, "reset")
+    gen = torch.Generator().manual_seed(3)
+    spec = env.action_spec.space
+    triggers = 0
+    for t in range(steps):
+        action = _random_actions(gen, n, spec.low[0], spec.high[0])
+        td[K.ACTION] = action
+        n_ref_calls = len(calls)
+        expected = torch.stack([ref.step(i, action[i]) for i in range(n)])
+        ref_calls = len(calls) - n_ref_calls
+        del calls[n_ref_calls:]  # count the transform's calls only
+        td = env.step(td)
+        assert torch.allclose(torch.as_tensor(base.ctrl).float(), expected, atol=1e-5), f"step {t}: executed ctrl"
+        stepped = step_mdp(td)
+        check(stepped, f"step {t}")
+        fired = int(td["next", K.CHUNK_TRIGGER].sum())
+        triggers += fired
+        # only the envs that triggered are decoded, all in one call
+        assert calls[n_ref_calls:] == ([fired] if fired else []), f"step {t}: decode calls"
+        assert ref_calls == fired
+        if t % 23 == 11 or stepped[K.DONE].any():  # a partial reset (random envs, plus any that ended)
+            mask = stepped[K.DONE].reshape(n) | (torch.rand(n, generator=gen) < 0.4)
+            stepped.set("_reset", mask[:, None])
+            td = env.reset(stepped)
+            ctrl = torch.as_tensor(base.ctrl).float()
+            for i in np.flatnonzero(mask.numpy()):
+                ref.reset(int(i), ctrl[i], td[K.HAND_QPOS][i])
+            check(td, f"reset after step {t}")
+        else:
+            td = stepped
+    assert 10 < triggers < n * steps  # the test exercised both branches
+
+
+def test_reset_holds_reset_targets(tokenizer):
+    env = _env("cube_stacking", ChunkedActionTransform(tokenizer, seed=0), num_envs=3)
+    td = env.reset()
+    ctrl = torch.as_tensor(env.base_env.ctrl).float()
+    assert torch.allclose(td[K.CHUNK_ACTION], ctrl[:, :H])
+    x = td[K.CHUNK_SELECT]
+    assert ((x >= 0) & (x < 1)).all() and not td[K.CHUNK_TRIGGER].any()
+    # zero residual, no selection push: the hand holds its reset targets
+    hold = torch.cat([torch.zeros(3, env.base_env.nu), torch.full((3, x.shape[1]), -0.1)], dim=1)
+    for _ in range(3):
+        td[K.ACTION] = hold
+        td = step_mdp(env.step(td))
+        assert torch.allclose(torch.as_tensor(env.base_env.ctrl[:, :H]).float(), ctrl[:, :H], atol=1e-6)
+
+
+def test_trigger_plays_the_decoded_chunk(tokenizer):
+    env = _env("cube_reorientation", ChunkedActionTransform(tokenizer, delta_max=0.0, u_max=1.0, seed=0), 2)
+    td = env.reset()
+    k = tokenizer.config.codebook_size
+    push = torch.full((2, k), -1.0)
+    push[:, 2] = 1.0  # select code 2 at once
+    td[K.ACTION] = torch.cat([torch.zeros(2, H), push], dim=1)
+    q = td[K.HAND_QPOS].clone()
+    td = step_mdp(env.step(td))
+    assert td[K.CHUNK_TRIGGER].all()
+    chunk = tokenizer.decode_short(q, torch.tensor([2, 2]))  # (2, S, 11)
+    hold = torch.cat([torch.zeros(2, H), torch.full((2, k), -1.0)], dim=1)
+    for t in range(chunk.shape[1] + 3):
+        assert torch.allclose(td[K.CHUNK_ACTION], chunk[:, min(t, chunk.shape[1] - 1)], atol=1e-5)
+        td[K.ACTION] = hold
+        td = step_mdp(env.step(td))
+        played = torch.as_tensor(env.base_env.ctrl).float()
+        expected = chunk[:, min(t, chunk.shape[1] - 1)].clamp(torch.as_tensor(env.base_env.ctrl_low).float(),
+                                                            torch.as_tensor(env.base_env.ctrl_high).float())
+        assert torch.allclose(played, expected, atol=1e-5)
+
+
+# ---------------------------------------------------------------------------------------------- state
+def _run(env, td, actions):
+    out = []
+    for a in actions:
+        td[K.ACTION] = a
+        td = env.step(td)
+        out.append(td["next"].select(K.CHUNK_ACTION, K.CHUNK_SELECT, K.CHUNK_TRIGGER, K.HAND_QPOS).clone())
+        out[-1].set("ctrl", torch.as_tensor(env.base_env.ctrl.copy()))
+        td = step_mdp(td)
+    return td, out
+
+
+@pytest.mark.parametrize("via", ["get_state", "state_dict"])
+def test_state_restore_continues_identically(via, tokenizer):
+    transform = ChunkedActionTransform(tokenizer, u_max=0.3, seed=4)
+    env = _env("cube_reorientation", transform, num_envs=4, seed=2)
+    gen = torch.Generator().manual_seed(5)
+    spec = env.action_spec.space
+    actions = [_random_actions(gen, 4, spec.low[0], spec.high[0]) for _ in range(60)]
+    td, _ = _run(env, env.reset(), actions[:20])
+    physics = env.base_env.get_state()
+    saved = transform.get_state() if via == "get_state" else copy.deepcopy(env.state_dict())
+    td_saved = td.clone()
+    _, first = _run(env, td, actions[20:])
+    # scramble the transform, then restore
+    _run(env, td.clone(), actions[:15])
+    env.base_env.set_state(physics)
+    if via == "get_state":
+        transform.set_state(saved)
+    else:
+        env.load_state_dict(saved)
+    _, second = _run(env, td_saved, actions[20:])
+    assert sum(bool(o[K.CHUNK_TRIGGER].any()) for o in first) > 0
+    for t, (a, b) in enumerate(zip(first, second)):
+        for key in a.keys():
+            assert torch.equal(a[key], b[key]), f"step {t}: {key} differs after the restore"
+
+
+def test_state_dict_holds_no_tokenizer_weights(tokenizer):
+    env = _env("cube_reorientation", ChunkedActionTransform(tokenizer, seed=0), num_envs=2)
+    env.reset()
+    sd = env.state_dict()
+    assert not any("weight" in key for key in sd), list(sd)
+    (state,) = [v for key, v in sd.items() if key.endswith("_extra_state")]
+    assert set(state) == {"x_s", "chunk", "pos", "u_prev", "q", "trigger", "rng"}
+
+
+# ---------------------------------------------------------------------------------------------- refusals
+def test_wrong_tokenizer_refused(tokenizer):
+    other = copy.deepcopy(tokenizer)
+    other.config.fps = 30.0
+    with pytest.raises(CompatibilityError, match="fps"):
+        _env("cube_reorientation", ChunkedActionTransform(other))
+    other = copy.deepcopy(tokenizer)
+    other.config.joint_names = list(reversed(other.config.joint_names))
+    with pytest.raises(CompatibilityError):
+        _env("cube_reorientation", ChunkedActionTransform(other))
+    with pytest.raises(InputError, match="discrete"):
+        ChunkedActionTransform(VQACETokenizer.from_pretrained(REFERENCE_VAE))
+    with pytest.raises(InputError, match="u_max"):
+        ChunkedActionTransform(tokenizer, u_max=0.0)
+    with pytest.raises(InputError, match="moving_average"):
+        PlainActionTransform(moving_average=0.0)
+
+
+def test_tokenizer_frozen_in_eval(tokenizer):
+    tok = copy.deepcopy(tokenizer).train()
+    ChunkedActionTransform(tok)
+    assert not tok.training and not any(p.requires_grad for p in tok.parameters())
+
+
+# ---------------------------------------------------------------------------------------------- parallel / collector
+def _make_chunked(tok):
+    return TransformedEnv(make_env("cube_stacking", num_envs=3, seed=0, nthread=1),
+                          ChunkedActionTransform(tok, u_max=0.3, seed=0))
+
+
+@pytest.mark.slow
+def test_parallel_env_and_collector(tokenizer):
+    from torchrl.collectors import Collector
+
+    penv = ParallelEnv(2, functools.partial(_make_chunked, tokenizer))
+    try:
+        check_env_specs(penv)
+        collector = Collector(penv, policy=None, frames_per_batch=2 * 3 * 40, total_frames=2 * 3 * 80)
+        batches = list(collector)
+        assert len(batches) == 2
+        data = batches[-1]
+        assert data["next", K.CHUNK_TRIGGER].any()
+        state = penv.state_dict()
+        assert set(state) == {"worker0", "worker1"}
+        (extra,) = [v for key, v in state["worker1"].items() if key.endswith("_extra_state")]
+        assert extra["x_s"].shape == (3, tokenizer.config.codebook_size)  # each worker's chunk state, for resume
+        collector.shutdown()
+    finally:
+        if not penv.is_closed:
+            penv.close()
+
+
+def test_collector_single_process(tokenizer):
+    from torchrl.collectors import Collector
+
+    env = _make_chunked(tokenizer)
+    collector = Collector(env, policy=None, frames_per_batch=3 * 50, total_frames=3 * 100)
+    batches = list(collector)
+    collector.shutdown()
+    assert len(batches) == 2
+    data = batches[-1]
+    assert data[K.ACTION].shape == (3, 50, env.base_env.nu + tokenizer.config.codebook_size)
+    assert data["next", K.CHUNK_TRIGGER].any()

@@ -13,6 +13,8 @@ The summary line (``"summary": true``) gives mean and std over seeds per dataset
 
     .venv/bin/python bench/tokenizer_variants.py --dataset demo=/tmp/demo/dataset --variants input every_layer \\
         --seeds 0 1 2 --steps 400
+    .venv/bin/python bench/tokenizer_variants.py --dataset real=outputs/reference/dataset_m0 --seeds 0 1 2 \\
+        --val-sources handiness.bvh hello-world.bvh indexical.bvh grab.json.lz gun.json.lz pinch.json.lz
 """
 
 from __future__ import annotations
@@ -58,14 +60,14 @@ def short_chunk_metrics(model, windows, batch_size: int = 1024) -> dict[str, flo
     return {k: v / count for k, v in tot.items()}
 
 
-def run(dataset: str, table, variant: str, seed: int, steps: int) -> dict:
+def run(dataset: str, table, variant: str, seed: int, steps: int, split: dict | None = None) -> dict:
     from vqace.policies.vqace.data import ChunkWindows
     from vqace.policies.vqace.training import TrainConfig, train
 
     with tempfile.TemporaryDirectory() as tmp:
         cfg = TrainConfig(dataset=dataset, output_dir=tmp, steps=steps, seed=seed, checkpoint_every=0,
                           eval_every=steps, model=dict(VARIANTS[variant]))
-        res = train(cfg, table=table)
+        res = train(cfg, table=table, split=split)
     mt = res.metrics
     out = {"val_l1": mt["val_l1"], "hold_l1": mt["hold_l1"], "ratio_to_hold": mt["val_l1"] / mt["hold_l1"],
            "distinct_sequences": int(mt["distinct_sequences"])}
@@ -82,6 +84,9 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--steps", type=int, default=400)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--val-sources", nargs="+", metavar="FILE",
+                    help="validate on the episodes of these source files (e.g. the references' HELD_OUT names) "
+                         "instead of a random episode split")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     from vqace.data.convert import quiet_logs
@@ -92,10 +97,15 @@ def main(argv=None) -> int:
     for spec in args.dataset:
         name, _, path = spec.partition("=")
         table = load_frames(path)
+        split = None
+        if args.val_sources:
+            from vqace.policies.vqace.reference import split_by_sources
+
+            split = split_by_sources(path, args.val_sources)
         for variant in args.variants:
             for seed in args.seeds:
                 t0 = time.perf_counter()
-                r = run(path, table, variant, seed, args.steps)
+                r = run(path, table, variant, seed, args.steps, split)
                 r = {k: round(v, 4) if isinstance(v, float) else v for k, v in r.items()}
                 results.setdefault((name, variant), []).append(r)
                 print(json.dumps({"dataset": name, "variant": variant, "seed": seed, "steps": args.steps, **r}),

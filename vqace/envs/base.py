@@ -15,7 +15,9 @@ Class attributes:
         ``cost = sum_i w_i * n_i(r_i)``: each term's name, norm (with its parameters) and default weight. An instance
         may override weights (``cost_weights={name: w}``; :attr:`HandEnv.cost_weights` holds the ones in use). Every
         unweighted term ``n_i(r_i)`` is also observed under ``("cost_terms", name)``.
-    ``SUCCESS_BONUS`` (float): ``reward = -cost + SUCCESS_BONUS * success``.
+    ``SUCCESS_BONUS`` (float): the default reward's bonus, ``reward = -cost + SUCCESS_BONUS * success``.
+    ``REWARD_TERMS`` (tuple of str): the names of :meth:`HandEnv.reward_terms`' terms, in summing order (default
+        ``("neg_cost", "success_bonus")``); each is observed under ``("reward_terms", name)``.
     ``CAMERA`` (dict): keyword arguments of :func:`vqace.envs.scene.add_stage` (where the ``main`` camera looks).
 
 Methods:
@@ -40,6 +42,17 @@ Methods:
         each step; the open-loop evaluator does the same over its horizon. The default keeps the goal.
     ``success(phys, goal)``: bool ``(...,)``.
     ``terminated(phys, goal)``: bool ``(...,)``: the episode ends (e.g. the object was dropped).
+    ``reward_terms(phys, goal, action, success, terminated)`` (optional): the reward of a step as named terms
+        ``(N,)`` (keys :attr:`REWARD_TERMS`), the reward being their sum: the RL way of scoring the task, beside the
+        MPC cost. ``action`` is the applied control normalised to [-1, 1] of each ctrl range
+        (:meth:`HandEnv.normalized_action`), ``success`` / ``terminated`` the step's flags (``terminated``: the
+        task's test or a MuJoCo instability). ``phys.cache["cost"]`` holds the step's cost. The default is
+        ``neg_cost = -cost`` and ``success_bonus = SUCCESS_BONUS * success`` (the MPC tasks').
+    ``ends_episode(success)`` (optional): bool ``(N,)``: the episode ends after this step's success counting
+        (e.g. after enough consecutive successes); ``terminated`` fires, the reward is not changed. Default: never.
+    ``extra_observation_layout()`` / ``extra_observations(phys)`` (optional): more observation keys, ``[(key,
+        size)]`` and a dict of ``(N, size)`` float arrays, appended after ``goal`` in ``observation`` (the RL tasks:
+        previous action, goal relative to the object, fingertip positions). Default: none.
     ``on_success(ids)`` (optional): goal handling after the envs ``ids`` (int array) succeeded, e.g. draw a new goal
         into ``self.goal[ids]`` or re-randomise the object through ``self.qpos`` / ``self.qvel`` (live views of
         the batch state). The default keeps the goal. The base counts successes per episode (``success_count``).
@@ -47,9 +60,10 @@ Methods:
 Observation keys (``vqace.keys``): ``hand_qpos`` / ``hand_qvel`` (11, actuator space, joint-table order),
 ``arm_qpos`` / ``arm_qvel`` (the joints driven by the actuators after the hand's: wrist or arm; absent when there
 are none), ``object_pos`` (3), ``object_quat`` (4, wxyz), ``object_vel`` (6), ``goal``, ``observation`` (all of these
-concatenated, for policies that want one vector), ``success`` (bool), ``success_count`` (int64), ``cost`` and
-``cost_terms``. The action is one flat :class:`~torchrl.data.Bounded` vector of absolute targets within the
-ctrlranges, in model actuator order.
+concatenated, for policies that want one vector; a task's extra observations follow ``goal``), ``success`` (bool),
+``success_count`` (int64), ``episode_success`` (bool, ``success_count > 0``: latched until the episode ends),
+``cost``, ``cost_terms`` and ``reward_terms`` (zero in reset outputs). The action is one flat
+:class:`~torchrl.data.Bounded` vector of absolute targets within the ctrlranges, in model actuator order.
 """
 
 from __future__ import annotations
@@ -201,6 +215,7 @@ class HandEnv(EnvBase):
     GOAL_DIM: ClassVar[int] = 0
     COST_TERMS: ClassVar[tuple[costs.CostTerm, ...]] = ()
     SUCCESS_BONUS: ClassVar[float] = 0.0
+    REWARD_TERMS: ClassVar[tuple[str, ...]] = ("neg_cost", "success_bonus")
     CAMERA: ClassVar[dict] = {}
 
     batch_locked = True
@@ -309,6 +324,35 @@ class HandEnv(EnvBase):
     def on_goal_change(self, ids: np.ndarray) -> None:
         """Called after ``self.goal[ids]`` moved (:meth:`advance_goal`): e.g. move a goal marker (default: none)."""
 
+    def reward_terms(
+        self, phys: Physics, goal: np.ndarray, action: np.ndarray, success: np.ndarray, terminated: np.ndarray
+    ) -> dict[str, np.ndarray]:
+        """The step's reward as terms ``(N,)`` keyed by :attr:`REWARD_TERMS` (the reward is their sum).
+
+        Args:
+            phys: the step's end state (``phys.cache["cost"]`` holds its cost ``(N,)``).
+            goal: ``(N, GOAL_DIM)``, the goal the step is scored against (before :meth:`on_success`).
+            action: ``(N, nu)``, the applied control normalised to [-1, 1] of each ctrl range.
+            success: bool ``(N,)``.
+            terminated: bool ``(N,)``: the task's termination test or a MuJoCo instability.
+
+        The default (the MPC tasks): ``neg_cost = -cost``, ``success_bonus = SUCCESS_BONUS * success``.
+        """
+        cost = phys.cache["cost"] if "cost" in phys.cache else self.total_cost(self.cost_terms(phys, goal))
+        return {"neg_cost": -cost, "success_bonus": self.SUCCESS_BONUS * success}
+
+    def ends_episode(self, success: np.ndarray) -> np.ndarray:
+        """Bool ``(N,)``: end the episode after this step (``success_count`` already counts it). Default: never."""
+        return np.zeros(self.num_envs, dtype=bool)
+
+    def extra_observation_layout(self) -> list[tuple[str, int]]:
+        """``[(key, size)]`` of the task's extra observations, appended after ``goal`` (default: none)."""
+        return []
+
+    def extra_observations(self, phys: Physics) -> dict[str, np.ndarray]:
+        """The extra observations ``{key: (N, size)}`` of :meth:`extra_observation_layout` in state ``phys``."""
+        return {}
+
     # ------------------------------------------------------------------ construction
     def _build_spec(self, hand_model_path) -> mujoco.MjSpec:
         hand = scene.load_hand_spec(hand_model_path)
@@ -374,22 +418,28 @@ class HandEnv(EnvBase):
         if self.nu > J.NUM_JOINTS:
             layout += [(K.ARM_QPOS, self.nu - J.NUM_JOINTS), (K.ARM_QVEL, self.nu - J.NUM_JOINTS)]
         layout += [(K.OBJECT_POS, 3), (K.OBJECT_QUAT, 4), (K.OBJECT_VEL, 6), (K.GOAL, self.GOAL_DIM)]
-        return layout
+        return layout + self.extra_observation_layout()
 
     def _make_specs(self) -> None:
         n, dev = self.num_envs, self.device
         layout = self._obs_layout()
         self._layout = layout
+        self._n_extra = len(self.extra_observation_layout())
         self.obs_dim = sum(size for _, size in layout)
         obs = {key: Unbounded(shape=(n, size), dtype=self.dtype, device=dev) for key, size in layout}
         obs[K.OBSERVATION] = Unbounded(shape=(n, self.obs_dim), dtype=self.dtype, device=dev)
         obs[K.SUCCESS] = Binary(n=1, shape=(n, 1), dtype=torch.bool, device=dev)
         obs[K.SUCCESS_COUNT] = Unbounded(shape=(n, 1), dtype=torch.int64, device=dev)
+        obs[K.EPISODE_SUCCESS] = Binary(n=1, shape=(n, 1), dtype=torch.bool, device=dev)
         obs[K.COST] = Unbounded(shape=(n, 1), dtype=self.dtype, device=dev)
         if self.emit_state:
             obs[K.SIM_STATE] = Unbounded(shape=(n, self.nstate), dtype=torch.float64, device=dev)
         obs[K.COST_TERMS] = Composite(
             {t.name: Unbounded(shape=(n, 1), dtype=self.dtype, device=dev) for t in self.COST_TERMS},
+            shape=(n,), device=dev,
+        )
+        obs[K.REWARD_TERMS] = Composite(
+            {name: Unbounded(shape=(n, 1), dtype=self.dtype, device=dev) for name in self.REWARD_TERMS},
             shape=(n,), device=dev,
         )
         self.observation_spec = Composite(obs, shape=(n,), device=dev)
@@ -421,6 +471,35 @@ class HandEnv(EnvBase):
     def hand_ctrl_ids(self) -> np.ndarray:
         """Actuator indices of the hand (the first 11)."""
         return np.arange(J.NUM_JOINTS)
+
+    def normalized_action(self, ctrl: np.ndarray) -> np.ndarray:
+        """Controls ``(..., nu)`` mapped to [-1, 1] of each ctrl range (-1 at the low end), clipped as MuJoCo clamps
+        them: the env-side action of an RL policy, whatever parametrisation it acts through."""
+        return np.clip(2.0 * (ctrl - self.ctrl_low) / (self.ctrl_high - self.ctrl_low) - 1.0, -1.0, 1.0)
+
+    def dof_reset_noise(self, n: int, center: np.ndarray, interval: float, ids: np.ndarray) -> np.ndarray:
+        """IsaacGymEnvs' ``resetDofPosRandomInterval``: ``n`` draws ``(n, len(ids))`` of the actuated joints ``ids``
+        uniform in ``[center + interval * (low - center), center + interval * (high - center)]`` of their ctrl
+        ranges (``interval`` 0: ``center``), drawn with ``self.np_random``."""
+        low, high = self.ctrl_low[ids], self.ctrl_high[ids]
+        u = self.np_random.uniform(0.0, 1.0, size=(n, len(ids)))
+        return center + interval * (low - center + (high - low) * u)
+
+    def set_hand_qpos(self, qpos: np.ndarray, hand_ctrl: np.ndarray, add: bool = False) -> None:
+        """Write the hand's joints of ``qpos`` ``(n, nq)`` in place for actuator vectors ``hand_ctrl`` ``(n, 11)``:
+        :meth:`default_qpos`'s P0 convention (coupled distal joints, ``_virt`` twins), vectorised over rows. With
+        ``add``, ``hand_ctrl`` is an offset added to the joints as they are."""
+        if getattr(self, "_hand_qpos_map", None) is None:
+            zero = self.default_qpos(np.zeros(J.NUM_JOINTS))
+            rows = np.stack([self.default_qpos(np.eye(J.NUM_JOINTS)[i]) - zero for i in range(J.NUM_JOINTS)])
+            cols = np.flatnonzero(np.any(rows != 0.0, axis=0))
+            self._hand_qpos_map = (cols, rows[:, cols])  # the map is linear: qpos[cols] = c @ rows[:, cols]
+        cols, rows = self._hand_qpos_map
+        joints = np.asarray(hand_ctrl, dtype=np.float64) @ rows
+        if add:
+            qpos[:, cols] += joints
+        else:
+            qpos[:, cols] = joints
 
     def default_qpos(self, hand_ctrl: np.ndarray | None = None) -> np.ndarray:
         """``qpos0`` ``(nq,)`` with the hand at actuator vector ``hand_ctrl`` (11,) in the P0 convention."""
@@ -525,16 +604,28 @@ class HandEnv(EnvBase):
     def _set_seed(self, seed: int | None) -> None:
         self.np_random = np.random.default_rng(seed)
 
-    def _observe(self, success: np.ndarray, terms: dict[str, np.ndarray], cost: np.ndarray, phys: Physics) -> dict:
+    def _observe(
+        self,
+        success: np.ndarray,
+        terms: dict[str, np.ndarray],
+        cost: np.ndarray,
+        phys: Physics,
+        rewards: dict[str, np.ndarray] | None = None,
+    ) -> dict:
         pos, quat = self.object_pose(phys)
         lin, ang = self.object_velocity(phys)
         parts = [self.qpos[:, self._act_qposadr[: J.NUM_JOINTS]], self.qvel[:, self._act_dofadr[: J.NUM_JOINTS]]]
         if self.nu > J.NUM_JOINTS:
             parts += [self.qpos[:, self._act_qposadr[J.NUM_JOINTS :]], self.qvel[:, self._act_dofadr[J.NUM_JOINTS :]]]
         parts += [pos, quat, lin, ang, self.goal]
+        if self._n_extra:
+            extra = self.extra_observations(phys)
+            parts += [extra[key] for key, _ in self._layout[-self._n_extra :]]
         names = [t.name for t in self.COST_TERMS]
+        zero = np.zeros((self.num_envs, 1))
+        reward_cols = [zero if rewards is None else rewards[name][:, None] for name in self.REWARD_TERMS]
         # one float array -> one tensor, the keys are views of it
-        flat = np.concatenate(parts + [cost[:, None]] + [terms[name][:, None] for name in names], axis=1)
+        flat = np.concatenate(parts + [cost[:, None]] + [terms[name][:, None] for name in names] + reward_cols, axis=1)
         t = torch.from_numpy(flat).to(device=self.device, dtype=self.dtype)
         out, col = {}, 0
         for key, size in self._layout:
@@ -544,8 +635,11 @@ class HandEnv(EnvBase):
         out[K.COST] = t[:, col : col + 1]
         col += 1
         out[K.COST_TERMS] = {name: t[:, col + i : col + i + 1] for i, name in enumerate(names)}
+        col += len(names)
+        out[K.REWARD_TERMS] = {name: t[:, col + i : col + i + 1] for i, name in enumerate(self.REWARD_TERMS)}
         out[K.SUCCESS] = torch.from_numpy(success[:, None].copy()).to(self.device)
         out[K.SUCCESS_COUNT] = torch.from_numpy(self.success_count[:, None].copy()).to(self.device)
+        out[K.EPISODE_SUCCESS] = torch.from_numpy(self.success_count[:, None] > 0).to(self.device)
         if self.emit_state:
             out[K.SIM_STATE] = torch.from_numpy(self.batch.state.copy()).to(self.device)
         return out
@@ -554,6 +648,7 @@ class HandEnv(EnvBase):
         phys = self.physics()
         terms = self.cost_terms(phys, self.goal)
         cost = self.total_cost(terms)
+        phys.cache["cost"] = cost
         success = np.asarray(self.success(phys, self.goal), dtype=bool)
         terminated = np.asarray(self.terminated(phys, self.goal), dtype=bool)
         return terms, cost, success, terminated, phys
@@ -613,11 +708,16 @@ class HandEnv(EnvBase):
             log.warning("%s: MuJoCo instability in envs %s; terminating them", self.NAME, np.flatnonzero(unstable))
             terminated = terminated | unstable
         self.success_count += success
-        reward = np.where(stepped, -cost + self.SUCCESS_BONUS * success, 0.0)
+        scored = self.reward_terms(phys, self.goal, self.normalized_action(self.ctrl), success, terminated)
+        rewards, reward = {}, 0.0
+        for name in self.REWARD_TERMS:
+            rewards[name] = np.where(stepped, np.broadcast_to(scored[name], (self.num_envs,)), 0.0)
+            reward = reward + rewards[name]
+        terminated = terminated | (np.asarray(self.ends_episode(success), dtype=bool) & stepped)
         if success.any():
             self.on_success(np.flatnonzero(success))
             phys = self.physics()  # on_success may have moved the object or changed the goal
-        out = self._observe(success, terms, cost, phys)
+        out = self._observe(success, terms, cost, phys, rewards)
         term = torch.from_numpy(terminated[:, None].copy()).to(self.device)
         trunc = torch.from_numpy((self.step_count >= self.max_episode_steps)[:, None]).to(self.device)
         out[K.REWARD] = torch.from_numpy(reward[:, None]).to(device=self.device, dtype=self.dtype)

@@ -1,9 +1,14 @@
 """Cube reorientation (paper section 4.3): turn a 50 mm cube in the palm-up hand to a random target orientation.
 
 The hand is fixed palm up (palm normal +z, fingers along +y); the cube rests in the cupped palm. The goal is a
-target orientation (4, wxyz), drawn uniformly from SO(3). When the cube is within 0.1 rad of it the step succeeds,
-``success_count`` (the paper's metric: consecutive successes) goes up and a new goal is drawn. Dropping the cube
-ends the episode. A transparent goal cube beside the hand (a mocap body, no collisions) shows the target.
+target orientation (4, wxyz), drawn uniformly from SO(3) (``goals="uniform"``, the paper's setting) or, for runs
+that fit a CPU, within +-90 degrees about one of the cube's face axes from its current orientation
+(``goals="face90"``). When the cube is within 0.1 rad of it the step succeeds, ``success_count`` (the paper's
+metric: consecutive successes) goes up and a new goal is drawn. Dropping the cube ends the episode. A transparent
+goal cube beside the hand (a mocap body, no collisions) shows the target.
+
+Two ways of scoring it: the MPC cost (MuJoCo MPC's ``Hand`` task, frozen) and the RL reward (IsaacGymEnvs'
+in-hand reorientation reward, :meth:`CubeReorientation.reward_terms`; docs/envs.md "RL rewards").
 
 Action: the hand's 11 targets (rad), joint-table order.
 """
@@ -15,10 +20,12 @@ from typing import ClassVar
 import mujoco
 import numpy as np
 
+from vqace import keys as K
 from vqace.envs import scene
-from vqace.envs.base import HandEnv, Physics, ResetSample, random_quat, rotation_distance
+from vqace.envs.base import HandEnv, Physics, ResetSample, quat_conj, quat_mul, random_quat, rotation_distance
 from vqace.envs.costs import CostTerm, sub_quat
 from vqace.envs.registry import registered_name
+from vqace.errors import InputError
 from vqace.hand import joints as J
 
 PALM_HEIGHT = 0.25  # m, palm centre above the floor
@@ -28,6 +35,35 @@ CUBE_MASS = 0.06  # kg
 NEUTRAL_FRACTION = np.array([0.6, 0.45, 0.3, 0.3, 0.3, 0.3, 0.3, 0.3, 0.3, 0.3, 0.3])
 #: Where the goal cube floats (relative to the palm centre), for the pictures.
 GOAL_MARKER_OFFSET = np.array([-0.1, 0.02, 0.06])
+
+# RL reward: IsaacGymEnvs cfg/task/ShadowHand.yaml (AllegroHand.yaml has the same values), per control step. IsaacGym
+# keeps these per-step values at 60 Hz (ShadowHand) and 30 Hz (AllegroHand); we keep them at 50 Hz, and our
+# 500-step episode lasts ShadowHand's 10 s (600 steps at 60 Hz).
+DIST_REWARD_SCALE = -10.0  # distRewardScale, per metre of the cube's offset from its rest point
+ROT_REWARD_SCALE = 1.0  # rotRewardScale, times 1 / (|angle error| + rotEps)
+ROT_EPS = 0.1  # rotEps (rad)
+ACTION_PENALTY_SCALE = -0.0002  # actionPenaltyScale, times sum(a^2) of the action normalised to [-1, 1]
+REACH_GOAL_BONUS = 250.0  # reachGoalBonus, on each success
+FALL_PENALTY = -50.0  # fallPenalty of ShadowHandOpenAI_FF.yaml (ShadowHand.yaml: 0), when the episode terminates
+#: The distance term is capped at the least rotation term, ROT_REWARD_SCALE / (pi + ROT_EPS) (0.308, reached 30.8 mm
+#: from the rest point): inside an episode no step pays less than the action penalty (>= -0.0022), so ending the
+#: episode by a drop (the fall penalty, then nothing) never scores more than staying in it. IsaacGym's uncapped
+#: term goes down to -2.4 at its 0.24 m fall distance, where dropping pays.
+DIST_REWARD_FLOOR = -ROT_REWARD_SCALE / (np.pi + ROT_EPS)
+#: Reset noise of the cube (x and y only: it rests in the cup, z noise would sink it into the palm or drop it).
+#: IsaacGymEnvs' resetPositionNoise, 0.01 m for a 60 mm cube (faive_gym's cube_multicolor.urdf), is
+#: ISAACGYM_POSITION_NOISE for our 50 mm cube; in our cup a cube placed that far off slides back to its rest point
+#: in the first 0.3 s (up to 16 mm of travel, measured), so the default keeps the task's 2 mm, which the cup holds.
+ISAACGYM_POSITION_NOISE = 0.01 * CUBE_SIZE / 0.06
+RESET_POSITION_NOISE = 0.002
+#: resetDofPosRandomInterval 0.2: each hand joint uniform within 20 % of the way from the neutral cup to its
+#: limits, the reset targets too.
+RESET_DOF_INTERVAL = 0.2
+#: ``goals="face90"``: the goal turns the cube's current orientation about one of its face axes (picked uniformly)
+#: by an angle uniform in +-[FACE90_MIN_ANGLE, pi / 2]; the lower bound (twice the success tolerance) keeps a goal
+#: from being reached without moving.
+FACE90_MIN_ANGLE = 0.2
+GOAL_DISTRIBUTIONS = ("uniform", "face90")
 
 
 class CubeReorientation(HandEnv):
@@ -40,6 +76,20 @@ class CubeReorientation(HandEnv):
     w 2.5), ``joint_velocity`` (11, rad/s; quadratic; w 1e-4). The RL issue adds its own reward on top.
     Success: orientation error < 0.1 rad (then a new goal). Terminated: the cube fell (more than 50 mm below its
     rest point or 80 mm beside it).
+
+    RL reward (:attr:`REWARD_TERMS`, summed; IsaacGymEnvs' ``compute_hand_reward``): ``distance`` ``max(-10 d,
+    -1 / (pi + 0.1))`` (d: the cube's distance from its rest point, m), ``rotation`` ``1 / (|angle error| + 0.1)``,
+    ``action`` ``-0.0002 * sum(a^2)`` (the applied targets normalised to [-1, 1]), ``goal_bonus`` ``250 * success``,
+    ``fall`` ``-50 * terminated``. RL observations (after ``goal``): ``prev_action`` (11, normalised),
+    ``goal_relative`` ``q_cube * conj(q_goal)`` (4, wxyz, w >= 0) and ``fingertip_pos`` (15, world frame).
+
+    Args:
+        goals: the goal distribution, ``"uniform"`` (SO(3)) or ``"face90"`` (see :data:`FACE90_MIN_ANGLE`).
+        max_consecutive_successes: end the episode (``terminated``) after this many successes (IsaacGym's
+            ``maxConsecutiveSuccesses``); 0: never.
+        reset_position_noise: half-width (m) of the uniform x / y offset of the cube at reset.
+        reset_dof_interval: IsaacGym's ``resetDofPosRandomInterval`` of the hand joints and targets at reset.
+        **kwargs: see :class:`~vqace.envs.base.HandEnv`.
     """
 
     NAME: ClassVar[str] = registered_name(__name__)
@@ -53,10 +103,34 @@ class CubeReorientation(HandEnv):
         CostTerm("posture", "quadratic", 2.5, (), 11, "MJPC Hand 'Grasp'"),
         CostTerm("joint_velocity", "quadratic", 1e-4, (), 11, "MJPC Hand 'Joint Vel.'"),
     )
-    SUCCESS_BONUS: ClassVar[float] = 25.0
+    SUCCESS_BONUS: ClassVar[float] = 25.0  # of the MPC-style score -cost + bonus (the RL reward's is REACH_GOAL_BONUS)
+    REWARD_TERMS: ClassVar[tuple[str, ...]] = ("distance", "rotation", "action", "goal_bonus", "fall")
     CAMERA: ClassVar[dict] = {"lookat": (-0.02, 0.03, PALM_HEIGHT + 0.03), "distance": 0.3, "azimuth": 210.0,
                               "elevation": -35.0}
     SUCCESS_TOLERANCE: ClassVar[float] = 0.1
+
+    def __init__(
+        self,
+        *args,
+        goals: str = "uniform",
+        max_consecutive_successes: int = 0,
+        reset_position_noise: float = RESET_POSITION_NOISE,
+        reset_dof_interval: float = RESET_DOF_INTERVAL,
+        **kwargs,
+    ) -> None:
+        if goals not in GOAL_DISTRIBUTIONS:
+            raise InputError(f"goals: expected one of {list(GOAL_DISTRIBUTIONS)}, got {goals!r}")
+        if int(max_consecutive_successes) != max_consecutive_successes or max_consecutive_successes < 0:
+            raise InputError(f"max_consecutive_successes: expected an integer >= 0, got {max_consecutive_successes!r}")
+        if not 0.0 <= reset_position_noise <= 0.02:
+            raise InputError(f"reset_position_noise: expected 0 to 0.02 m, got {reset_position_noise!r}")
+        if not 0.0 <= reset_dof_interval <= 1.0:
+            raise InputError(f"reset_dof_interval: expected a fraction in [0, 1], got {reset_dof_interval!r}")
+        self.goals = goals
+        self.max_consecutive_successes = int(max_consecutive_successes)
+        self.reset_position_noise = float(reset_position_noise)
+        self.reset_dof_interval = float(reset_dof_interval)
+        super().__init__(*args, **kwargs)
 
     def build_scene(self, spec: mujoco.MjSpec, hand: mujoco.MjSpec) -> None:
         geo = self.hand_geometry
@@ -74,6 +148,9 @@ class CubeReorientation(HandEnv):
         goal.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[half] * 3, rgba=[0.2, 0.5, 0.9, 0.35], contype=0,
                       conaffinity=0, group=2)
         _add_face_marks(goal, half, alpha=0.35)
+        for body in J.FINGERTIP_BODIES:  # fingertip positions for the RL observation, from sensordata
+            spec.add_sensor(name=f"{body}_pos", type=mujoco.mjtSensor.mjSENS_FRAMEPOS, objtype=mujoco.mjtObj.mjOBJ_BODY,
+                            objname=body)
 
     def setup(self) -> None:
         m = self.model
@@ -98,14 +175,35 @@ class CubeReorientation(HandEnv):
         self.rest_position = data.qpos[self._obj_qadr : self._obj_qadr + 3].copy()
         self.q_rest = data.qpos[self._act_qposadr].copy()  # the posture term's zero
         self.mocap_quat = self.batch.bind("mocap_quat")  # (N, nmocap, 4) live
+        self.fingertip_columns = np.concatenate(
+            [np.arange(self.sensor_slice(f"{b}_pos").start, self.sensor_slice(f"{b}_pos").stop)
+             for b in J.FINGERTIP_BODIES]
+        )
 
     def sample_reset(self, n: int) -> ResetSample:
         rng = self.np_random
         qpos = np.repeat(self.rest_qpos[None], n, axis=0)
-        qpos[:, self._obj_qadr : self._obj_qadr + 2] += rng.uniform(-0.002, 0.002, size=(n, 2))
+        noise = self.reset_position_noise
+        qpos[:, self._obj_qadr : self._obj_qadr + 2] += rng.uniform(-noise, noise, size=(n, 2))
+        hand = self.dof_reset_noise(n, self.u_neutral, self.reset_dof_interval, self.hand_ctrl_ids)
+        self.set_hand_qpos(qpos, hand - self.u_neutral, add=True)  # the settled joints, moved by the noise
         qvel = np.zeros((n, self.model.nv))
-        ctrl = np.repeat(self.u_neutral[None], n, axis=0)
-        return ResetSample(qpos, qvel, ctrl, random_quat(rng, n))
+        return ResetSample(qpos, qvel, hand, self.draw_goals(qpos[:, self._obj_qadr + 3 : self._obj_qadr + 7]))
+
+    def draw_goals(self, quat: np.ndarray) -> np.ndarray:
+        """Goals ``(n, 4)`` (wxyz, w >= 0) for cubes at orientations ``quat`` ``(n, 4)``, from :attr:`goals`."""
+        n = len(quat)
+        if self.goals == "uniform":
+            return random_quat(self.np_random, n)
+        rng = self.np_random
+        axis = rng.integers(0, 3, size=n)
+        angle = rng.uniform(FACE90_MIN_ANGLE, np.pi / 2, size=n) * rng.choice([-1.0, 1.0], size=n)
+        turn = np.zeros((n, 4))
+        turn[:, 0] = np.cos(angle / 2)
+        turn[np.arange(n), 1 + axis] = np.sin(angle / 2)
+        goal = quat_mul(quat, turn)  # about the cube's own axis: multiply from the right
+        goal /= np.linalg.norm(goal, axis=-1, keepdims=True)
+        return goal * np.where(goal[:, :1] < 0, -1.0, 1.0)
 
     def reset_envs(self, ids: np.ndarray | None = None) -> None:
         super().reset_envs(ids)
@@ -120,8 +218,37 @@ class CubeReorientation(HandEnv):
         self.mocap_quat[ids, self._goal_mocap] = self.goal[ids]
 
     def on_success(self, ids: np.ndarray) -> None:
-        self.goal[ids] = random_quat(self.np_random, len(ids))
+        self.goal[ids] = self.draw_goals(self.qpos[ids, self._obj_qadr + 3 : self._obj_qadr + 7])
         self._show_goal(ids)
+
+    def ends_episode(self, success: np.ndarray) -> np.ndarray:
+        if self.max_consecutive_successes == 0:
+            return np.zeros(self.num_envs, dtype=bool)
+        return success & (self.success_count >= self.max_consecutive_successes)
+
+    def reward_terms(self, phys, goal, action, success, terminated) -> dict[str, np.ndarray]:
+        pos, quat = self.object_pose(phys)
+        dist = np.linalg.norm(pos - self.rest_position, axis=-1)
+        angle = rotation_distance(quat, goal)
+        return {
+            "distance": np.maximum(DIST_REWARD_SCALE * dist, DIST_REWARD_FLOOR),
+            "rotation": ROT_REWARD_SCALE / (angle + ROT_EPS),
+            "action": ACTION_PENALTY_SCALE * np.sum(action**2, axis=-1),
+            "goal_bonus": REACH_GOAL_BONUS * success,
+            "fall": FALL_PENALTY * terminated,
+        }
+
+    def extra_observation_layout(self) -> list[tuple[str, int]]:
+        return [(K.PREV_ACTION, self.nu), (K.GOAL_RELATIVE, 4), (K.FINGERTIP_POS, 3 * len(J.FINGERTIP_BODIES))]
+
+    def extra_observations(self, phys: Physics) -> dict[str, np.ndarray]:
+        _, quat = self.object_pose(phys)
+        rel = quat_mul(quat, quat_conj(self.goal))  # IsaacGym's goal_quat_diff, canonicalised to w >= 0
+        return {
+            K.PREV_ACTION: self.normalized_action(phys.ctrl),
+            K.GOAL_RELATIVE: rel * np.where(rel[:, :1] < 0, -1.0, 1.0),
+            K.FINGERTIP_POS: phys.sensordata[:, self.fingertip_columns],
+        }
 
     def residuals(self, phys: Physics, goal: np.ndarray) -> dict[str, np.ndarray]:
         pos, quat = self.object_pose(phys)

@@ -81,7 +81,8 @@ class CubeReorientation(HandEnv):
     -1 / (pi + 0.1))`` (d: the cube's distance from its rest point, m), ``rotation`` ``1 / (|angle error| + 0.1)``,
     ``action`` ``-0.0002 * sum(a^2)`` (the applied targets normalised to [-1, 1]), ``goal_bonus`` ``250 * success``,
     ``fall`` ``-50 * terminated``. RL observations (after ``goal``): ``prev_action`` (11, normalised),
-    ``goal_relative`` ``q_cube * conj(q_goal)`` (4, wxyz, w >= 0) and ``fingertip_pos`` (15, world frame).
+    ``goal_relative`` ``q_cube * conj(q_goal)`` (4, wxyz, w >= 0) and ``fingertip_pos`` (15: the five fingertip
+    bodies' centres of mass, world frame, thumb first).
 
     Args:
         goals: the goal distribution, ``"uniform"`` (SO(3)) or ``"face90"`` (see :data:`FACE90_MIN_ANGLE`).

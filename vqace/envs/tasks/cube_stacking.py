@@ -81,7 +81,8 @@ class CubeStacking(arm.ArmHandEnv):
     lifted`` (d_s: the cube's distance from the stacked position), these three 0 on a stacked step, which pays
     ``stack`` ``16 * success`` instead; ``action`` ``-0.0002 * sum(a^2)`` (targets normalised to [-1, 1]);
     ``fall`` ``-50 * terminated``. RL observations (after ``goal``): ``prev_action`` (18, normalised),
-    ``goal_relative`` stacked position - cube position (3, m) and ``fingertip_pos`` (15, world frame).
+    ``goal_relative`` stacked position - cube position (3, m) and ``fingertip_pos`` (15: the five fingertip
+    bodies' centres of mass, world frame, thumb first).
 
     Args:
         end_on_success: end the episode (``terminated``) on the first stacked step, as IsaacGymEnvs'

@@ -145,10 +145,13 @@ class _HandActionTransform(Transform):
             target = self.moving_average * target + (1.0 - self.moving_average) * self._u_prev[:, cols]
         return torch.minimum(torch.maximum(target, self._low[cols]), self._high[cols])
 
-    # ------------------------------------------------------------------ specs
-    def _env_action_spec(self, action_spec: TensorSpec) -> TensorSpec:
-        return action_spec[K.ACTION] if isinstance(action_spec, Composite) else action_spec
+    def clone(self):
+        """A copy with no parent and no dynamic state (set up again on its first reset)."""
+        out = super().clone()
+        out._ready = False
+        return out
 
+    # ------------------------------------------------------------------ specs
     def _policy_action_spec(self, env_spec: TensorSpec) -> Bounded:
         n, nu = env_spec.shape[:-1], env_spec.shape[-1]
         low = torch.full((*n, nu), -1.0, dtype=env_spec.dtype, device=env_spec.device)
@@ -233,11 +236,12 @@ class ChunkedActionTransform(_HandActionTransform):
         device: where the tokenizer decodes (``None``: the env's device).
 
     The paper gives no values for ``delta_max`` and ``u_max``. The defaults: ``delta_max = 0.1`` rad (about a
-    tenth of a finger joint's range); ``u_max = 0.1``, so that under a uniformly random ``u_s`` the accumulated
-    ``x_s`` first passes 1 after about a short chunk's length (10 steps at K = 4).
+    tenth of a finger joint's range); ``u_max = 0.25``, so that a policy whose ``u_s`` is uniformly random
+    triggers about once per short chunk: every 9.7 steps at K = 4 in the steady state (simulated; 40 steps at
+    ``u_max = 0.1``, 3.8 at 0.5). With ``u_max >= 1`` a policy can pick any code at any step.
     """
 
-    def __init__(self, tokenizer, delta_max: float = 0.1, u_max: float = 0.1, moving_average: float = 1.0,
+    def __init__(self, tokenizer, delta_max: float = 0.1, u_max: float = 0.25, moving_average: float = 1.0,
                  seed: int | None = None, device: str | torch.device | None = None) -> None:
         super().__init__(moving_average=moving_average)
         cfg = getattr(tokenizer, "config", None)
@@ -260,6 +264,14 @@ class ChunkedActionTransform(_HandActionTransform):
         self._decode_device = None if device is None else torch.device(device)
         self._gen = torch.Generator()
         self._gen.manual_seed(torch.initial_seed() if seed is None else int(seed))
+
+    def clone(self) -> ChunkedActionTransform:
+        """A copy with no parent and no dynamic state (set up again on its first reset), its own generator."""
+        out = super().clone()
+        out._ready = False
+        out._gen = torch.Generator()
+        out._gen.set_state(self._gen.get_state())
+        return out
 
     @property
     def tokenizer(self):

@@ -7,13 +7,14 @@ from __future__ import annotations
 import vqace.envs  # noqa: F401  (isort: skip) loads triton before MuJoCo's OSMesa; see vqace/envs/__init__.py
 
 import math
+import warnings
 
 import mujoco
 import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
-from torchrl.envs import check_env_specs
+from torchrl.envs import TransformedEnv, VecNorm, check_env_specs
 
 from vqace import keys as K
 from vqace.envs import arm, make_env
@@ -383,7 +384,12 @@ def test_check_env_specs(task, opts):
     env = make_env(task, num_envs=2, seed=11, nthread=1, **opts)
     check_env_specs(env, seed=0)
     assert set(env.observation_spec[K.REWARD_TERMS].keys()) == set(env.REWARD_TERMS)
-    env.close()
+    # observation normalisation through TorchRL, as the RL recipe does it
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*VecNormV2.*")
+        normed = TransformedEnv(env, VecNorm(in_keys=[K.OBSERVATION], new_api=True))
+        check_env_specs(normed, seed=0)
+    normed.close()
 
 
 def test_mpc_tasks_keep_the_cost_reward():

@@ -52,8 +52,8 @@ FALL_PENALTY = -50.0  # fallPenalty of ShadowHandOpenAI_FF.yaml (ShadowHand.yaml
 DIST_REWARD_FLOOR = -ROT_REWARD_SCALE / (np.pi + ROT_EPS)
 #: Reset noise of the cube (x and y only: it rests in the cup, z noise would sink it into the palm or drop it).
 #: IsaacGymEnvs' resetPositionNoise, 0.01 m for a 60 mm cube (faive_gym's cube_multicolor.urdf), is
-#: ISAACGYM_POSITION_NOISE for our 50 mm cube; in our cup a cube placed that far off slides back to its rest point
-#: in the first 0.3 s (up to 16 mm of travel, measured), so the default keeps the task's 2 mm, which the cup holds.
+#: ISAACGYM_POSITION_NOISE for our 50 mm cube; in our cup a cube placed that far off slides back towards its rest
+#: point (up to 16 mm of travel in 2 s, measured), so the default keeps the task's 2 mm, which the cup holds.
 ISAACGYM_POSITION_NOISE = 0.01 * CUBE_SIZE / 0.06
 RESET_POSITION_NOISE = 0.002
 #: resetDofPosRandomInterval 0.2: each hand joint uniform within 20 % of the way from the neutral cup to its

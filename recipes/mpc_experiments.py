@@ -12,11 +12,11 @@ episode with every actuator held at its initial target, run once and shared by a
 
 - ``nsweep`` (paper Fig. 6): task x {spline, latent} x N in {10, 20, 40, 100, 200} x seeds 0-6, protocol (a).
 - ``penalty`` (paper Fig. 5): task x {latent, spline, latent-unconditional, vae} x N = 40 x seeds 0-9, protocol (b)
-  with the same ``--compute-penalty R`` (default 1: planning time is paid in simulated time one to one).
-- ``tune``: the planners' grids of :data:`TUNE_GRID` on the tuning seeds 100-104, N = 40.
+  with the same ``--compute-penalty R`` for all (default 0.1, see :data:`PENALTY_R`).
+- ``tune``: the planners' grids of :data:`TUNE_GRID` on the tuning seeds 100-104, N = 16, 2-s episodes.
 - ``timestep``: ball rolling, {spline, latent}, N = 40, seeds 0-2 with the 2 ms and the 10 ms planning model.
 
-Episodes: 5 s ball rolling, 10 s object picking (tune: 4 s); the planning model steps at 10 ms
+Episodes: 5 s ball rolling, 10 s object picking; the planning model steps at 10 ms
 (``--planning-timestep``, MJPC's range; the driven env keeps its 2 ms physics). ``--quick``: N in {10, 40, 200},
 3 seeds, 2-s episodes. Each cell runs through ``recipes/mpc.py``'s machinery (its planner settings from
 ``recipes/mpc.yaml``, planners, hold baseline and metrics) and appends one JSON line to ``DIR/results.jsonl`` when
@@ -54,12 +54,17 @@ RESULTS_FILE = "results.jsonl"
 HOLD = "hold"
 TASKS = ("ball_rolling", "object_picking")
 SECONDS = {"ball_rolling": 5.0, "object_picking": 10.0}
-TUNE_SECONDS = 4.0
+TUNE_SECONDS = 2.0
 QUICK_SECONDS = 2.0
 PLANNING_TIMESTEP = 0.01  # MJPC plans at 5-10 ms; the 2 ms physics step would do 5x the work
 NSWEEP_SAMPLES, QUICK_SAMPLES = (10, 20, 40, 100, 200), (10, 40, 200)
 PENALTY_SAMPLES = 40
-PENALTY_R = 1.0
+TUNE_SAMPLES = 16
+#: R of the penalty experiment: planning time is paid at a tenth in simulated time. One shared thread here plans
+#: N = 40 in about 0.2-0.4 s, 10-20 control periods: at R = 1 every planner would replan at 2-5 Hz, where the paper's
+#: planners (multi-threaded on an i9) ran at 30-50 Hz; R = 0.1 keeps the fastest near that rate and still charges a
+#: slower planner in proportion.
+PENALTY_R = 0.1
 TUNE_SEEDS = tuple(range(100, 105))
 #: (task, planner) -> the settings tried on the tuning seeds (``--set`` fields on top of recipes/mpc.yaml). The latent
 #: planners' wrist / arm splines (other_sigma, other_knots) follow the task's spline choice, set in mpc.yaml.
@@ -100,11 +105,13 @@ class Cell:
 
     @property
     def key(self) -> str:
-        """The cell's identity in results.jsonl (a hold episode is shared by every experiment)."""
+        """The cell's identity in results.jsonl: the episode, not the experiment, so experiments that need the same
+        episode share it (every planner shares its seed's hold episode; ``timestep`` shares the 10 ms cells of
+        ``nsweep`` at N = 40)."""
         if self.planner == HOLD:
             return f"hold/{self.task}/seed{self.seed}/{self.seconds:g}s"
         setting = ",".join(f"{k}={v}" for k, v in self.setting) or "-"
-        return (f"{self.experiment}/{self.task}/{self.planner}/N{self.samples}/seed{self.seed}/{self.seconds:g}s/"
+        return (f"{self.task}/{self.planner}/N{self.samples}/seed{self.seed}/{self.seconds:g}s/"
                 f"dt{self.planning_timestep}/R{self.compute_penalty}/{setting}")
 
 
@@ -127,7 +134,7 @@ def enumerate_cells(args) -> list[Cell]:
     elif exp == "penalty":
         samples, seeds = (PENALTY_SAMPLES,), range(3 if quick else 10)
     elif exp == "tune":
-        samples, seeds = (PENALTY_SAMPLES,), TUNE_SEEDS
+        samples, seeds = (TUNE_SAMPLES,), TUNE_SEEDS
     else:
         samples, seeds = (PENALTY_SAMPLES,), range(3)
     samples = args.samples or samples
@@ -207,7 +214,7 @@ def recipe_args(cell: Cell, args) -> argparse.Namespace:
 
 def run_cell(cell: Cell, args, bar) -> dict:
     """Run one cell's episode as ``recipes/mpc.py`` does and return its JSON row."""
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     steps = int(round(cell.seconds * 50.0))
     metric_name, metric = mpc.METRICS.get(cell.task, ("none", None))
     rule = mpc.SUCCESS_RULES.get(cell.task, "final")
@@ -233,7 +240,9 @@ def run_cell(cell: Cell, args, bar) -> dict:
         ms = td[K.MPC_PLANNING_MS].reshape(-1).numpy()[replanned]
         row.update(mpc.summarise(td, steps, values, rule))
         row.update(planning_ms=float(ms.mean()), iterations=int(replanned.sum()), config=config.to_dict())
+    # cpu_s next to wall_s: on a shared machine the planning times carry the other jobs' load
     row.update(task_metric_name=metric_name, wall_s=round(time.perf_counter() - t0, 2),
+               cpu_s=round(time.process_time() - cpu0, 2),
                load_avg=round(os.getloadavg()[0], 2), finished=datetime.now(timezone.utc).isoformat(timespec="seconds"))
     return row
 
@@ -280,21 +289,22 @@ def _ms(values) -> str:
     return f"{values.mean():.3f} ± {values.std(ddof=1) if len(values) > 1 else 0.0:.3f}"
 
 
-FIELDS = ("experiment", "task", "planner", "samples", "planning_timestep", "compute_penalty", "seconds", "setting")
+FIELDS = ("task", "planner", "samples", "planning_timestep", "compute_penalty", "seconds", "setting")
 
 
 def table(rows: list[dict]) -> str:
-    """Markdown: one line per (experiment, task, planner, N, model, protocol, setting), mean ± std over seeds."""
-    lines = ["| experiment | task | planner | N | dt (s) | R | s | setting | seeds | cost | cost / hold | task_metric "
-             "(hold) | success (hold) | planning_ms |", "|" + "---|" * 14]
+    """Markdown: one line per (task, planner, N, planning model, protocol, episode length, setting), mean ± std over
+    seeds."""
+    lines = ["| task | planner | N | dt (s) | R | s | setting | seeds | cost | cost / hold | task_metric "
+             "(hold) | success (hold) | planning_ms |", "|" + "---|" * 13]
     for key, rs in group(with_hold(rows), *FIELDS).items():
-        exp, task, planner, n, dt, r, seconds, setting = key
+        task, planner, n, dt, r, seconds, setting = key
         setting = ",".join(f"{k}={v}" for k, v in setting) or "-"
         tm = [x["task_metric"] for x in rs if x.get("task_metric") is not None]
         htm = [x["hold_task_metric"] for x in rs if x.get("hold_task_metric") is not None]
         metric = f"{np.mean(tm):.3f} ({np.mean(htm):.3f})" if tm and htm else "-"
         success = f"{np.mean([x['success'] for x in rs]):.2f} ({np.mean([x['hold_success'] for x in rs]):.2f})"
-        lines.append(f"| {exp} | {task} | {planner} | {n} | {dt} | {r} | {seconds:g} | {setting} | {len(rs)} | "
+        lines.append(f"| {task} | {planner} | {n} | {dt} | {r} | {seconds:g} | {setting} | {len(rs)} | "
                      f"{_ms([x['cost'] for x in rs])} | {_ms([x['ratio'] for x in rs])} | {metric} | {success} | "
                      f"{np.mean([x['planning_ms'] for x in rs]):.0f} |")
     return "\n".join(lines)
@@ -307,13 +317,14 @@ def _save(fig, path: Path) -> None:
     tmp.replace(path)
 
 
-def plot_nsweep(rows: list[dict], path: Path) -> bool:
+def plot_nsweep(rows: list[dict], path: Path, planning_timestep: float) -> bool:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = [r for r in with_hold(rows) if r["experiment"] == "nsweep"]
+    rows = [r for r in with_hold(rows) if r["compute_penalty"] is None and not r["setting"]
+            and r["planning_timestep"] == planning_timestep and r["planner"] in ("spline", "latent")]
     if not rows:
         return False
     tasks = sorted({r["task"] for r in rows})
@@ -334,7 +345,8 @@ def plot_nsweep(rows: list[dict], path: Path) -> bool:
         ax.set(xscale="log", xlabel="samples per iteration N", ylabel="cost / hold cost",
                title=f"{task} ({'/'.join(f'{s:g}' for s in seconds)} s episodes)")
         ax.legend(fontsize=8)
-    fig.suptitle("sampling MPC: cost vs N (mean ± std over seeds; protocol (a))", fontsize=10)
+    fig.suptitle(f"sampling MPC: cost vs N (mean ± std over seeds; protocol (a), {planning_timestep * 1e3:g} ms "
+                 "planning model)", fontsize=10)
     _save(fig, path)
     plt.close(fig)
     return True
@@ -346,7 +358,7 @@ def plot_penalty(rows: list[dict], path: Path) -> bool:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = [r for r in with_hold(rows) if r["experiment"] == "penalty"]
+    rows = [r for r in with_hold(rows) if r["compute_penalty"] is not None and not r["setting"]]
     if not rows:
         return False
     tasks = sorted({r["task"] for r in rows})
@@ -420,7 +432,8 @@ def main(argv=None) -> int:
         rows = read_results(out)
         suffix = "_quick" if args.quick else ""
         plots = []
-        for name, fn in (("nsweep", plot_nsweep), ("penalty", plot_penalty)):
+        for name, fn in (("nsweep", lambda r, p: plot_nsweep(r, p, args.planning_timestep)),
+                         ("penalty", plot_penalty)):
             path = args.plot_dir / f"mpc_{name}{suffix}.png"
             if fn(rows, path):
                 plots.append(str(path))

@@ -92,12 +92,15 @@ def test_full_presets_enumerate_the_issue_grids(exp, tmp_path):
     quick = [c for c in cells("--experiment", "nsweep", "--quick") if c.planner != "hold"]
     assert len(quick) == 2 * 2 * 3 * 3 and {c.seconds for c in quick} == {2.0}
     penalty = [c for c in cells("--experiment", "penalty") if c.planner != "hold"]
-    assert len(penalty) == 2 * 4 * 10 and {c.compute_penalty for c in penalty} == {1.0}
+    assert len(penalty) == 2 * 4 * 10 and {c.compute_penalty for c in penalty} == {0.1}
     assert {c.samples for c in penalty} == {40}
     tune = [c for c in cells("--experiment", "tune") if c.planner != "hold"]
     assert len(tune) == 5 * (6 + 6 + 4) and {c.seed for c in tune} == set(range(100, 105))
+    assert {c.samples for c in tune} == {16} and {c.seconds for c in tune} == {2.0}
     timestep = [c for c in cells("--experiment", "timestep") if c.planner != "hold"]
     assert {c.planning_timestep for c in timestep} == {0.002, 0.01} and len(timestep) == 2 * 2 * 3
+    # the 10 ms cells of the timestep experiment are the nsweep's N = 40 episodes (one run serves both)
+    assert {c.key for c in timestep if c.planning_timestep == 0.01} <= {c.key for c in nsweep}
 
 
 def test_plot_writes_the_figures_and_the_table(exp, tiny, tmp_path, capsys):
@@ -110,8 +113,8 @@ def test_plot_writes_the_figures_and_the_table(exp, tiny, tmp_path, capsys):
     summary = json.loads(text.strip().splitlines()[-1])
     assert sorted(Path(p).name for p in summary["plots"]) == ["mpc_nsweep.png", "mpc_penalty.png"]
     assert all(Path(p).stat().st_size > 1000 for p in summary["plots"])
-    lines = [line for line in text.splitlines() if line.startswith("| nsweep") or line.startswith("| penalty")]
-    assert len(lines) == 2 and "| 2 |" in lines[0]  # one line per experiment, two seeds each
+    lines = [line for line in text.splitlines() if line.startswith("| ball_rolling | spline")]
+    assert len(lines) == 2 and all("| 2 |" in line for line in lines)  # protocols (a) and (b), two seeds each
     assert not list(img.glob("*.partial.png"))
 
 

@@ -331,16 +331,35 @@ def test_parallel_env_and_collector(tokenizer):
         assert set(state) == {"worker0", "worker1"}
         (extra,) = [v for key, v in state["worker1"].items() if key.endswith("_extra_state")]
         assert extra["x_s"].shape == (3, tokenizer.config.codebook_size)  # each worker's chunk state, for resume
+        penv.rollout(5, break_when_any_done=False)
+        penv.load_state_dict(state)
+        (back,) = [v for key, v in penv.state_dict()["worker1"].items() if key.endswith("_extra_state")]
+        assert all(torch.equal(back[name], extra[name]) for name in extra)
         collector.shutdown()
     finally:
         if not penv.is_closed:
             penv.close()
 
 
-def test_collector_single_process(tokenizer):
+def test_partial_step_advances_only_the_stepped_envs(tokenizer):
+    env = _env("cube_reorientation", ChunkedActionTransform(tokenizer, u_max=0.3, seed=0), num_envs=3)
+    td = env.reset()
+    x0, a0 = td[K.CHUNK_SELECT].clone(), td[K.CHUNK_ACTION].clone()
+    k = x0.shape[1]
+    td[K.ACTION] = torch.cat([torch.zeros(3, H), torch.full((3, k), -0.3)], dim=1)
+    td.set("_step", torch.tensor([True, False, True]))
+    out = env.step(td)["next"]
+    assert torch.allclose(out[K.CHUNK_SELECT][[0, 2]], x0[[0, 2]] - 0.3)
+    assert torch.equal(out[K.CHUNK_SELECT][1], x0[1]) and torch.equal(out[K.CHUNK_ACTION], a0)
+
+
+def test_collector_single_process_with_actor_observation(tokenizer):
     from torchrl.collectors import Collector
+    from torchrl.envs import CatTensors
 
     env = _make_chunked(tokenizer)
+    env.append_transform(CatTensors([K.OBSERVATION, K.CHUNK_ACTION, K.CHUNK_SELECT], "policy_obs", del_keys=False))
+    check_env_specs(env)
     collector = Collector(env, policy=None, frames_per_batch=3 * 50, total_frames=3 * 100)
     batches = list(collector)
     collector.shutdown()
@@ -348,3 +367,5 @@ def test_collector_single_process(tokenizer):
     data = batches[-1]
     assert data[K.ACTION].shape == (3, 50, env.base_env.nu + tokenizer.config.codebook_size)
     assert data["next", K.CHUNK_TRIGGER].any()
+    k = tokenizer.config.codebook_size
+    assert data["policy_obs"].shape[-1] == env.base_env.obs_dim + H + k

@@ -40,7 +40,10 @@ Chunked arm (:class:`ChunkedActionTransform`, the paper's section "RL with Actio
     action's ``delta`` is added to (the feedforward action to be executed at the step the policy is about to
     choose, as the paper's actor observes it); ``chunk_select`` (N, K), ``x_s``; ``chunk_trigger`` (N, 1) bool,
     whether the step that produced this observation decoded a new chunk (False after a reset; for logging).
-    Concatenate what the actor should read with :class:`~torchrl.envs.transforms.CatTensors`.
+    Concatenate what the actor should read with :class:`~torchrl.envs.transforms.CatTensors`::
+
+        chunked.append_transform(CatTensors([K.OBSERVATION, K.CHUNK_ACTION, K.CHUNK_SELECT], "policy_obs",
+                                            del_keys=False))
 
     Decoding is batched: at each step the envs that triggered are decoded together in one call, under
     ``torch.no_grad()``, by the frozen tokenizer (eval mode, moved to the transform's ``device``). A tokenizer whose
@@ -346,8 +349,9 @@ class ChunkedActionTransform(_HandActionTransform):
         ids = trigger.nonzero().squeeze(1)
         if ids.numel():
             codes = select[ids].argmax(dim=1)
-            chunk = self._tokenizer.decode_short(self._q[ids].to(self._decode_device),
-                                                 codes.to(self._decode_device))  # (n, S, 11)
+            with torch.no_grad():
+                chunk = self._tokenizer.decode_short(self._q[ids].to(self._decode_device),
+                                                     codes.to(self._decode_device))  # (n, S, 11)
             self._chunk[ids] = chunk.to(self._device, self._dtype)
             x[ids] = self._draw(ids.numel())
             pos[ids] = 0

@@ -338,7 +338,8 @@ def plot_nsweep(rows: list[dict], path: Path, planning_timestep: float) -> bool:
             mean = np.array([v.mean() for v in ratios])[order]
             std = np.array([v.std(ddof=1) if len(v) > 1 else 0.0 for v in ratios])[order]
             seeds = [len(v) for v in ratios]
-            line, = ax.plot(n[order], mean, "o-", label=f"{planner[0]} ({min(seeds)}-{max(seeds)} seeds)")
+            count = f"{min(seeds)}" if min(seeds) == max(seeds) else f"{min(seeds)}-{max(seeds)}"
+            line, = ax.plot(n[order], mean, "o-", label=f"{planner[0]} ({count} seeds)")
             ax.fill_between(n[order], mean - std, mean + std, color=line.get_color(), alpha=0.2)
         seconds = sorted({r["seconds"] for r in rows if r["task"] == task})
         ax.axhline(1.0, color="0.5", lw=0.8, ls="--")
@@ -378,7 +379,7 @@ def plot_penalty(rows: list[dict], path: Path) -> bool:
         axes[1, j].bar(x, success, color="C2")
         axes[1, j].set(ylabel="success rate", ylim=(0, 1))
         for ax in axes[:, j]:
-            ax.set_xticks(x, [f"{p}\n({len(c)} seeds)" for p, c in zip(names, cost)], fontsize=8)
+            ax.set_xticks(x, [f"{p.replace('latent-', '')}\n({len(c)} seeds)" for p, c in zip(names, cost)], fontsize=8)
     fig.suptitle("sampling MPC with the compute penalty (protocol (b))", fontsize=10)
     _save(fig, path)
     plt.close(fig)

@@ -383,6 +383,56 @@ def make_models(env, cfg: PPOConfig):
     return actor.to(cfg.device), critic.to(cfg.device)
 
 
+# ====================================================================================================== loss
+def make_loss(cfg: PPOConfig, actor, critic):
+    """``GAE`` advantages, ``ClipPPOLoss`` (normalised advantages, an L2 critic loss) and one Adam over both nets."""
+    from torchrl.objectives import ClipPPOLoss
+    from torchrl.objectives.value import GAE
+
+    adv_module = GAE(gamma=cfg.gamma, lmbda=cfg.gae_lambda, value_network=critic, average_gae=False)
+    loss_module = ClipPPOLoss(actor_network=actor, critic_network=critic, clip_epsilon=cfg.clip_epsilon,
+                              entropy_coeff=cfg.entropy_coef, critic_coeff=cfg.critic_coef,
+                              loss_critic_type="l2", normalize_advantage=True)
+    optim = torch.optim.Adam(loss_module.parameters(), lr=cfg.lr, eps=1e-5)
+    return adv_module, loss_module, optim
+
+
+def ppo_update(cfg: PPOConfig, data, adv_module, loss_module, optim, updates: int, total_updates: int):
+    """``ppo_epochs`` passes over one batch ``(N, T)`` in ``num_minibatches`` minibatches drawn without replacement
+    (advantages recomputed before each pass, as TorchRL's example does), the lr annealed linearly to 0 over
+    ``total_updates``. Returns the mean losses (``train/...``) and the new update count."""
+    from tensordict import TensorDict
+    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+    from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
+
+    # a buffer per batch: the sampler keeps a drawn permutation between passes, which a checkpoint does not hold
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.frames_per_batch, device=cfg.device),
+                                    sampler=SamplerWithoutReplacement(),
+                                    batch_size=cfg.frames_per_batch // cfg.num_minibatches)
+    losses = TensorDict(batch_size=[cfg.ppo_epochs, cfg.num_minibatches])
+    alpha, grad_norm = 1.0, torch.zeros(())
+    for epoch in range(cfg.ppo_epochs):
+        with torch.no_grad():
+            data = adv_module(data)
+        buffer.extend(data.reshape(-1))
+        for j, batch in enumerate(buffer):
+            alpha = 1.0 - updates / total_updates if cfg.anneal_lr else 1.0
+            for group in optim.param_groups:
+                group["lr"] = cfg.lr * alpha
+            updates += 1
+            loss = loss_module(batch)
+            losses[epoch, j] = loss.select("loss_critic", "loss_entropy", "loss_objective", "entropy",
+                                           "clip_fraction", "kl_approx", strict=False).detach()
+            total = loss["loss_objective"] + loss["loss_critic"] + loss.get("loss_entropy", 0.0)
+            total.backward()
+            grad_norm = torch.nn.utils.clip_grad_norm_(loss_module.parameters(), cfg.max_grad_norm)
+            optim.step()
+            optim.zero_grad()
+    info = {f"train/{name}": float(value.float().mean()) for name, value in losses.items()}
+    info.update({"train/grad_norm": float(grad_norm), "train/lr": cfg.lr * alpha})
+    return info, updates
+
+
 # ====================================================================================================== collector
 def make_collector(cfg: PPOConfig, env, actor, frames: int, tokenizer):
     """``Collector`` over ``env`` in this process, or ``MultiSyncCollector`` over W worker processes (each with
@@ -561,12 +611,7 @@ def main(argv=None) -> int:
         return plot_runs(args.plot, args.plot_out)
     cfg = build_config(args)
     torch.set_num_threads(1)
-    from tensordict import TensorDict
-    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-    from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
-    from torchrl.objectives import ClipPPOLoss
-    from torchrl.objectives.value import GAE
-
+    logging.getLogger("torchrl").setLevel(logging.WARNING)  # its storage logs a line per batch otherwise
     out = Path(cfg.output_dir)
     if not args.resume and (out / "checkpoints").is_dir() and any((out / "checkpoints").iterdir()):
         raise InputError(f"{out}: holds a run already; continue it with --resume or pick another --output-dir")
@@ -589,17 +634,7 @@ def main(argv=None) -> int:
         proof.close()
 
     # loss, optimiser
-    adv_module = GAE(gamma=cfg.gamma, lmbda=cfg.gae_lambda, value_network=critic, average_gae=False)
-    loss_module = ClipPPOLoss(actor_network=actor, critic_network=critic, clip_epsilon=cfg.clip_epsilon,
-                              entropy_coeff=cfg.entropy_coef, critic_coeff=cfg.critic_coef,
-                              loss_critic_type="l2", normalize_advantage=True)
-    optim = torch.optim.Adam(loss_module.parameters(), lr=cfg.lr, eps=1e-5)
-
-    def make_buffer():
-        # one per batch: the sampler keeps a drawn permutation between passes, which a checkpoint does not hold
-        return TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.frames_per_batch, device=cfg.device),
-                                      sampler=SamplerWithoutReplacement(),
-                                      batch_size=cfg.frames_per_batch // cfg.num_minibatches)
+    adv_module, loss_module, optim = make_loss(cfg, actor, critic)
 
     frames, batches, updates, wall_before, hold, last_eval = 0, 0, 0, 0.0, None, {}
     if ckpt is not None:
@@ -666,32 +701,10 @@ def main(argv=None) -> int:
             log_info["train/chunk_triggers_per_step"] = float(data["next", K.CHUNK_TRIGGER].float().mean())
 
         t_train = time.perf_counter()
-        losses = TensorDict(batch_size=[cfg.ppo_epochs, cfg.num_minibatches])
-        buffer = make_buffer()
-        for epoch in range(cfg.ppo_epochs):
-            with torch.no_grad():
-                data = adv_module(data)
-            buffer.extend(data.reshape(-1))
-            for j, batch in enumerate(buffer):
-                alpha = 1.0 - updates / total_updates if cfg.anneal_lr else 1.0
-                for group in optim.param_groups:
-                    group["lr"] = cfg.lr * alpha
-                updates += 1
-                loss = loss_module(batch)
-                losses[epoch, j] = loss.select("loss_critic", "loss_entropy", "loss_objective", "entropy",
-                                               "clip_fraction", "kl_approx", strict=False).detach()
-                total = loss["loss_objective"] + loss["loss_critic"] + loss.get("loss_entropy", 0.0)
-                total.backward()
-                grad_norm = torch.nn.utils.clip_grad_norm_(loss_module.parameters(), cfg.max_grad_norm)
-                optim.step()
-                optim.zero_grad()
-        for name, value in losses.items():
-            log_info[f"train/{name}"] = float(value.float().mean())
-        log_info["train/grad_norm"] = float(grad_norm)
-        log_info["train/lr"] = cfg.lr * alpha
+        log_info["train/std"] = float(data["scale"].mean())
+        info, updates = ppo_update(cfg, data, adv_module, loss_module, optim, updates, total_updates)
+        log_info.update(info)
         log_info["train/train_seconds"] = time.perf_counter() - t_train
-        log_info["train/std"] = float(actor.module[0].module[-1].scale.exp().mean()) \
-            if hasattr(actor.module[0].module[-1], "scale") else float("nan")
         collector.update_policy_weights_()
 
         last = batches == cfg.num_batches or (args.stop_after is not None and batches >= args.stop_after)

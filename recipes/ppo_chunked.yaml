@@ -35,15 +35,16 @@ cube_reorientation:
 gpu/cube_reorientation:
   env_kwargs: {goals: uniform}
 presets:
-  # about 10 minutes on one core of this 2-core machine (measured: docs/rl.md)
+  # about 10 minutes on this shared 2-core machine (measured: docs/rl.md)
   quick:
     num_envs: 32
     steps_per_batch: 32
-    total_frames: 200000
+    total_frames: 61440
     max_episode_steps: 200
     hidden: [128, 128]
-    eval_every: 40960
-    checkpoint_every: 25
+    eval_every: 10240
+    eval_envs: 16
+    checkpoint_every: 10
   default: {}
   # the paper's scale: 4096 envs (the physics still steps on the CPU cores; the networks on the GPU)
   gpu:

@@ -1,0 +1,21 @@
+"""bench/ppo.py prints one JSON line with the issue's figures (tiny settings)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+BENCH = Path(__file__).resolve().parents[1] / "bench" / "ppo.py"
+
+
+def test_bench_prints_the_figures(capsys):
+    spec = importlib.util.spec_from_file_location("bench_ppo", BENCH)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert module.main(["--num-envs", "2", "--steps", "2", "--rounds", "1", "--warmup", "0"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    for key in ("env_steps_per_s_n2", "collect_steps_per_s_plain_n2", "collect_steps_per_s_chunked_n2",
+                "chunked_vs_plain", "plain_vs_env", "train_frames_per_s"):
+        assert out[key] > 0, key
+    assert out["bounds"] == {"chunked_vs_plain": 0.85, "plain_vs_env": 0.7}

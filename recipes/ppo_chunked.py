@@ -116,7 +116,7 @@ class PPOConfig:
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     nthread: int = 1
     delta_max: float = 0.1
-    u_max: float = 0.1
+    u_max: float = 0.25
     moving_average: float = 1.0
     hidden: list[int] = field(default_factory=lambda: [256, 256])
     init_std: float = 1.0

@@ -459,7 +459,7 @@ def worker_seed(seed: int, worker: int) -> int:
 def episode_metrics(td, task: str) -> dict[str, float]:
     """Metrics of the first episode of every env in a rollout ``(N, T)``: return, length, and the task's metric
     (reorientation: consecutive successes, the episode's ``success_count`` at its end; stacking: success rate, the
-    share of episodes that ended stacked and not dropped)."""
+    share of episodes that stacked at least once, ``episode_success`` at its end)."""
     nxt = td["next"]
     done = nxt[K.DONE][..., 0]  # (N, T)
     n, t = done.shape
@@ -474,9 +474,8 @@ def episode_metrics(td, task: str) -> dict[str, float]:
     count = nxt[K.SUCCESS_COUNT][rows, first, 0].float()
     if task == "cube_reorientation":
         out["consecutive_successes"] = float(count.mean())
-    else:
-        flag = nxt[K.SUCCESS][rows, first, 0] & ~nxt[K.TERMINATED][rows, first, 0]
-        out["success_rate"] = float(flag.float().mean())
+    else:  # the episode stacked at least once (the env's latched flag)
+        out["success_rate"] = float(nxt[K.EPISODE_SUCCESS][rows, first, 0].float().mean())
     return out
 
 

@@ -92,8 +92,10 @@ def main(argv=None) -> int:
     p.add_argument("--warmup", type=int, default=1, help="untimed rounds first")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
-    logging.getLogger("torchrl").setLevel(logging.WARNING)
     recipe = load_recipe()
+    import torchrl  # noqa: F401  (it sets its logger's level on import: quiet it after)
+
+    logging.getLogger("torchrl").setLevel(logging.WARNING)
     n = args.num_envs
     rounds = args.rounds + args.warmup
     common = dict(task="cube_reorientation", num_envs=n, steps_per_batch=args.steps, nthread=1,

@@ -610,6 +610,8 @@ def main(argv=None) -> int:
         return plot_runs(args.plot, args.plot_out)
     cfg = build_config(args)
     torch.set_num_threads(1)
+    import torchrl  # noqa: F401  (it sets its logger's level on import: quiet it after)
+
     logging.getLogger("torchrl").setLevel(logging.WARNING)  # its storage logs a line per batch otherwise
     out = Path(cfg.output_dir)
     if not args.resume and (out / "checkpoints").is_dir() and any((out / "checkpoints").iterdir()):

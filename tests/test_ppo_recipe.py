@@ -169,3 +169,40 @@ def test_multi_process_collection_runs(tmp_path):
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600, cwd=REPO)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert json.loads(proc.stdout.strip().splitlines()[-1])["frames"] == 128
+
+
+@pytest.mark.parametrize("chunks", [True, False])
+def test_the_learners_env_passes_check_env_specs(recipe, chunks):
+    from torchrl.envs import check_env_specs
+
+    cfg = recipe.PPOConfig(num_envs=2, steps_per_batch=4, total_frames=8, max_episode_steps=10, chunks=chunks,
+                           env_kwargs={"goals": "face90"})
+    env = recipe.make_env(cfg, 2, 0)
+    check_env_specs(env, seed=None)
+    obs = env.reset()[recipe.K.POLICY_OBSERVATION]
+    assert obs.shape == (2, env.base_env.obs_dim + (11 + 4 if chunks else 0))
+    env.close()
+
+
+def test_episode_metrics_score_each_envs_first_episode(recipe):
+    import torch
+    from tensordict import TensorDict
+
+    K = recipe.K
+    n, t = 3, 5
+    done = torch.zeros(n, t, 1, dtype=torch.bool)
+    done[0, 1] = True  # env 0 ends at step 1 (then a second episode starts: not scored)
+    done[1, 4] = True  # env 1 at the last step; env 2 never ends
+    terminated = done.clone()
+    terminated[1] = False
+    reward = torch.arange(n * t, dtype=torch.float32).reshape(n, t, 1)
+    count = torch.tensor([[0, 2, 0, 5, 5], [0, 0, 1, 1, 1], [0, 0, 0, 0, 3]]).reshape(n, t, 1)
+    nxt = TensorDict({K.DONE: done, K.TERMINATED: terminated, K.REWARD: reward, K.SUCCESS_COUNT: count,
+                      K.EPISODE_SUCCESS: count > 0, K.SUCCESS: count > 0}, batch_size=[n, t])
+    td = TensorDict({"next": nxt}, batch_size=[n, t])
+    m = recipe.episode_metrics(td, "cube_reorientation")
+    assert m["return"] == pytest.approx(((0 + 1) + (5 + 6 + 7 + 8 + 9) + (10 + 11 + 12 + 13 + 14)) / 3)
+    assert m["episode_length"] == pytest.approx((2 + 5 + 5) / 3)
+    assert m["consecutive_successes"] == pytest.approx((2 + 1 + 3) / 3)
+    assert m["dropped"] == pytest.approx(1 / 3)
+    assert recipe.episode_metrics(td, "cube_stacking")["success_rate"] == pytest.approx(1.0)

@@ -303,6 +303,15 @@ def test_wrong_tokenizer_refused(tokenizer):
         PlainActionTransform(moving_average=0.0)
 
 
+def test_refuses_a_base_that_is_not_a_hand_env():
+    from torchrl.envs import SerialEnv
+
+    env = TransformedEnv(SerialEnv(2, functools.partial(make_env, "cube_reorientation", num_envs=1, nthread=1)),
+                         PlainActionTransform())
+    with pytest.raises(InputError, match="inside each worker"):
+        env.reset()
+
+
 def test_tokenizer_frozen_in_eval(tokenizer):
     tok = copy.deepcopy(tokenizer).train()
     ChunkedActionTransform(tok)
@@ -323,18 +332,21 @@ def test_parallel_env_and_collector(tokenizer):
     try:
         check_env_specs(penv)
         collector = Collector(penv, policy=None, frames_per_batch=2 * 3 * 40, total_frames=2 * 3 * 80)
-        batches = list(collector)
-        assert len(batches) == 2
-        data = batches[-1]
-        assert data["next", K.CHUNK_TRIGGER].any()
-        state = penv.state_dict()
-        assert set(state) == {"worker0", "worker1"}
-        (extra,) = [v for key, v in state["worker1"].items() if key.endswith("_extra_state")]
-        assert extra["x_s"].shape == (3, tokenizer.config.codebook_size)  # each worker's chunk state, for resume
-        penv.rollout(5, break_when_any_done=False)
-        penv.load_state_dict(state)
-        (back,) = [v for key, v in penv.state_dict()["worker1"].items() if key.endswith("_extra_state")]
-        assert all(torch.equal(back[name], extra[name]) for name in extra)
+        for i, data in enumerate(collector):
+            assert data["next", K.CHUNK_TRIGGER].any()
+            if i:
+                continue
+            # inside the loop: at the end of total_frames the collector closes the env, and a closed ParallelEnv
+            # restarts fresh workers on the next call
+            state = penv.state_dict()
+            assert set(state) == {"worker0", "worker1"}
+            (extra,) = [v for key, v in state["worker1"].items() if key.endswith("_extra_state")]
+            assert extra["x_s"].shape == (3, tokenizer.config.codebook_size)  # each worker's chunk state
+            penv.rollout(3, break_when_any_done=False)  # moves x_s on
+            penv.load_state_dict(state)
+            (back,) = [v for key, v in penv.state_dict()["worker1"].items() if key.endswith("_extra_state")]
+            assert all(torch.equal(back[name], extra[name]) for name in extra)
+        assert i == 1
         collector.shutdown()
     finally:
         if not penv.is_closed:

@@ -74,6 +74,7 @@ from torchrl.data import Binary, Bounded, Composite, TensorSpec, Unbounded
 from torchrl.envs.transforms import Transform
 
 from vqace import keys as K
+from vqace.envs.base import HandEnv
 from vqace.errors import InputError
 from vqace.hand import joints as J
 
@@ -101,7 +102,7 @@ class _HandActionTransform(Transform):
     def _base(self):
         parent = self.parent
         base = getattr(parent, "base_env", parent)
-        if base is None or not hasattr(base, "ctrl") or not hasattr(base, "ctrl_low"):
+        if not isinstance(base, HandEnv):
             raise InputError(
                 f"{type(self).__name__}: append it to a vqace HandEnv (got {type(base).__name__}); under a "
                 "ParallelEnv, build TransformedEnv(make_env(...), transform) inside each worker"
@@ -166,12 +167,6 @@ class _HandActionTransform(Transform):
         action_spec = action_spec.clone()
         action_spec[K.ACTION] = self._policy_action_spec(action_spec[K.ACTION])
         return action_spec
-
-    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        return next_tensordict  # the observation side is written in _step / _reset
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        return tensordict
 
 
 class PlainActionTransform(_HandActionTransform):

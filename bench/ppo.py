@@ -2,12 +2,16 @@
 
 Cube reorientation (the CPU goal variant of ``recipes/ppo_chunked.yaml``), N = 64 envs stepped in one thread:
 
-* ``env_steps_per_s_n64``: the bare task env (:func:`vqace.envs.make_env`) stepped with ``step_and_maybe_reset``
-  under a fixed in-range action: what collection cannot beat.
+* ``env_steps_per_s_n64``: the bare task env (:func:`vqace.envs.make_env`, the plain collector's seed) stepped with
+  ``step_and_maybe_reset`` through the very targets the plain arm sent, right after each plain batch: the same
+  states and contacts, so the physics costs the same (a fixed action would step a quieter hand): what collection
+  cannot beat.
 * ``collect_steps_per_s_plain_n64`` / ``collect_steps_per_s_chunked_n64``: frames per second of TorchRL's
   ``Collector`` over the recipe's env (``recipes/ppo_chunked.py`` ``make_env``: the action transform, ``CatTensors``,
   ``VecNormV2``, counters) with the recipe's stochastic actor in the loop, plain and chunked (the chunked arm decodes
-  the triggered envs' chunks with ``vqace.policies.vqace.REFERENCE``).
+  the triggered envs' chunks with ``vqace.policies.vqace.REFERENCE``). The arms move the hand differently (the
+  chunked arm plays the chunk plus a small residual, the untrained plain arm random targets), so their physics
+  costs differ too.
 * ``chunked_vs_plain`` (bound 0.85: decoding chunks must stay cheap) and ``plain_vs_env`` (bound 0.7: TorchRL's
   collection and the actor must not cost more than the physics); medians over ``--rounds`` rounds, each of which
   times the three one after the other, so that load from other CPU users hits all three alike.
@@ -46,26 +50,36 @@ def load_recipe():
     return module
 
 
-def bare_env_rate(recipe, cfg, steps: int) -> callable:
-    from vqace.envs import make_env
+class Shadow:
+    """The bare task env with the seed of the plain collector's env, stepped with the targets the plain arm sent:
+    the same states, contacts and resets, so that the comparison isolates what collection adds to the physics."""
 
-    env = make_env(cfg.task, num_envs=cfg.num_envs, seed=0, nthread=cfg.nthread,
-                   max_episode_steps=cfg.max_episode_steps, **cfg.env_kwargs)
-    td = env.reset()
-    action = torch.as_tensor(env.ctrl.copy(), dtype=env.dtype)  # the reset targets: an in-range action
+    def __init__(self, cfg) -> None:
+        from vqace.envs import make_env
 
-    def timed() -> float:
-        nonlocal td
+        self.cfg = cfg
+        self.env = make_env(cfg.task, num_envs=cfg.num_envs, seed=0, nthread=cfg.nthread,
+                            max_episode_steps=cfg.max_episode_steps, **cfg.env_kwargs)
+        self.td = self.env.reset()
+        self.low = torch.as_tensor(self.env.ctrl_low, dtype=self.env.dtype)
+        self.high = torch.as_tensor(self.env.ctrl_high, dtype=self.env.dtype)
+
+    def replay(self, data) -> float:
+        """Step the plain batch's actions ``(N, T, nu)`` in [-1, 1] as absolute targets; returns steps per second."""
+        from vqace.envs.transforms import scale_to_range
+
+        targets = scale_to_range(data[K.ACTION].clamp(-1.0, 1.0), self.low, self.high)  # PlainActionTransform's map
+        steps = targets.shape[1]
         t0 = time.perf_counter()
-        for _ in range(steps):
-            td.set(K.ACTION, action)
-            _, td = env.step_and_maybe_reset(td)
-        return cfg.num_envs * steps / (time.perf_counter() - t0)
-
-    return timed
+        for t in range(steps):
+            self.td.set(K.ACTION, targets[:, t])
+            _, self.td = self.env.step_and_maybe_reset(self.td)
+        return self.cfg.num_envs * steps / (time.perf_counter() - t0)
 
 
 def collector_rate(recipe, cfg, tokenizer, train: bool = False) -> callable:
+    """A timer of one batch of the recipe's collector (its env, its actor); with ``train`` also the PPO update.
+    Returns ``(frames per second, the batch)``."""
     torch.manual_seed(0)
     env = recipe.make_env(cfg, cfg.num_envs, 0, tokenizer)
     actor, critic = recipe.make_models(env, cfg)
@@ -73,13 +87,13 @@ def collector_rate(recipe, cfg, tokenizer, train: bool = False) -> callable:
     batches = iter(collector)
     adv_module, loss_module, optim = recipe.make_loss(cfg, actor, critic)
 
-    def timed() -> float:
+    def timed():
         t0 = time.perf_counter()
         data = next(batches)
         if train:
             recipe.ppo_update(cfg, data, adv_module, loss_module, optim, 0, 10**9)
             collector.update_policy_weights_()
-        return data.numel() / (time.perf_counter() - t0)
+        return data.numel() / (time.perf_counter() - t0), data
 
     return timed
 
@@ -103,16 +117,20 @@ def main(argv=None) -> int:
     plain_cfg = recipe.PPOConfig(chunks=False, **common)
     chunked_cfg = recipe.PPOConfig(chunks=True, **common)
     tokenizer = recipe.load_tokenizer(chunked_cfg)
+    shadow = Shadow(plain_cfg)
     timers = {
-        "env": bare_env_rate(recipe, plain_cfg, args.steps),
         "plain": collector_rate(recipe, plain_cfg, None),
         "chunked": collector_rate(recipe, chunked_cfg, tokenizer),
         "train": collector_rate(recipe, chunked_cfg, tokenizer, train=True),
     }
-    rates = {name: [] for name in timers}
+    rates = {name: [] for name in (*timers, "env")}
     ratio_cp, ratio_pe = [], []
     for r in range(rounds):
-        got = {name: timer() for name, timer in timers.items()}
+        got = {}
+        got["plain"], plain_batch = timers["plain"]()
+        got["env"] = shadow.replay(plain_batch)
+        got["chunked"], _ = timers["chunked"]()
+        got["train"], _ = timers["train"]()
         if r < args.warmup:
             continue
         for name, value in got.items():

@@ -86,13 +86,17 @@ def test_reset_is_seeded(env):
 
 
 def test_cost_is_weighted_sum_and_reward_adds_bonus(env):
+    """The cost is the weighted sum of its terms; the reward the sum of its terms (MPC tasks: -cost + bonus)."""
     td = env.reset()
     td[K.ACTION] = env.action_spec.rand()
     out = env.step(td)["next"]
     total = sum(w * out[K.COST_TERMS, name] for name, w in env.cost_weights.items())
     torch.testing.assert_close(out[K.COST], total, rtol=1e-5, atol=1e-5)
-    expected = -out[K.COST] + env.SUCCESS_BONUS * out[K.SUCCESS].float()
+    expected = sum(out[K.REWARD_TERMS, name] for name in env.REWARD_TERMS)
     torch.testing.assert_close(out[K.REWARD], expected, rtol=1e-5, atol=1e-5)
+    if env.REWARD_TERMS == ("neg_cost", "success_bonus"):  # object_picking (cube_stacking has its RL reward)
+        expected = -out[K.COST] + env.SUCCESS_BONUS * out[K.SUCCESS].float()
+        torch.testing.assert_close(out[K.REWARD], expected, rtol=1e-5, atol=1e-5)
 
 
 def test_cost_terms_vectorised_over_leading_dims(env):

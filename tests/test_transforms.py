@@ -84,6 +84,14 @@ def test_specs(task, tokenizer):
     assert obs[K.CHUNK_TRIGGER].dtype == torch.bool
 
 
+def test_float64_env(tokenizer):
+    env = TransformedEnv(make_env("cube_reorientation", num_envs=2, seed=0, nthread=1, dtype=torch.float64),
+                         ChunkedActionTransform(tokenizer, u_max=1.0, seed=0))
+    check_env_specs(env)
+    td = env.rollout(12, break_when_any_done=False)
+    assert td["next", K.CHUNK_ACTION].dtype == torch.float64 and td["next", K.CHUNK_TRIGGER].any()
+
+
 # ---------------------------------------------------------------------------------------------- the equations
 class _Reference:
     """The paper's chunk-selection dynamics, one env at a time, written out plainly."""

@@ -289,6 +289,9 @@ class ChunkedActionTransform(_HandActionTransform):
         base.check_compatible(self._tokenizer, where="tokenizer")
         self._decode_device = self._decode_device or self._device
         self._tokenizer.to(self._decode_device)
+        self._decode_dtype = next(self._tokenizer.parameters()).dtype
+        log.debug("%s: chunk selection over K=%d codes, %d-step chunks, decoding on %s", base.NAME,
+                  self.codebook_size, self.chunk_steps, self._decode_device)
         n, k, s, h = self.num_envs, self.codebook_size, self.chunk_steps, J.NUM_JOINTS
         dev, dt = self._device, self._dtype
         self._x = torch.zeros(n, k, dtype=dt, device=dev)  # x_s
@@ -345,7 +348,7 @@ class ChunkedActionTransform(_HandActionTransform):
         if ids.numel():
             codes = select[ids].argmax(dim=1)
             with torch.no_grad():
-                chunk = self._tokenizer.decode_short(self._q[ids].to(self._decode_device),
+                chunk = self._tokenizer.decode_short(self._q[ids].to(self._decode_device, self._decode_dtype),
                                                      codes.to(self._decode_device))  # (n, S, 11)
             self._chunk[ids] = chunk.to(self._device, self._dtype)
             x[ids] = self._draw(ids.numel())

@@ -2,7 +2,9 @@
 # PredictiveSamplingConfig for spline, LatentSamplingConfig for the others), and TASK/PLANNER sections that a task
 # sets on top of its planner's section. The command line's --samples,
 # --horizon, --planning-timestep, --compute-penalty and --tokenizer override these; --set FIELD=VALUE any field.
-# Not tuned yet: the issue's grid on seeds 100-104 (docs/results.md) will replace these values.
+# TASK/PLANNER sections hold the choices of the tuning grid on seeds 100-104 (recipes/mpc_experiments.py
+# --experiment tune: N = 16, 2-s episodes, 10 ms planning model; rows in docs/results_data/mpc/tune/results.jsonl,
+# table in docs/results.md, "Sampling MPC experiments"); the planner sections are MJPC's / the paper's defaults.
 spline:
   horizon: 1.0
   num_knots: 10        # MJPC's sampling_spline_points
@@ -32,13 +34,28 @@ vae:
   other_sigma: 0.1
   other_knots: 10
   time_shift: slide
+# ball rolling, spline grid sigma {0.05, 0.1, 0.2} x knots {4, 10}, 5 seeds: sigma 0.2 on 4 knots is lowest
+# (0.30 of the hold cost; MJPC's 0.1 on 10 knots 0.44). 0.2 is the grid's edge: a larger sigma was not tried.
+ball_rolling/spline:
+  sigma: 0.2
+  num_knots: 4
+# the latent planners plan the wrist with the baseline's chosen splines
+ball_rolling/latent:
+  other_sigma: 0.2
+  other_knots: 4
+ball_rolling/latent-unconditional:
+  other_sigma: 0.2
+  other_knots: 4
+ball_rolling/vae:
+  other_sigma: 0.2
+  other_knots: 4
 # MJPC's default exploration (sigma 0.1 of half the ctrl range on 10 knots) moves the FR3 arm's joints (ranges
-# 1.8-3.0 rad each way) by 0.15-0.30 rad std per knot: at N = 16 the plan wanders off (1.10 of the hold cost on
-# seeds 0-2). One trial on the tuning seeds 100-102 (docs/results.md, "Sampling MPC"):
+# 1.8-3.0 rad each way) by 0.15-0.30 rad std per knot and wanders off (1.01 of the hold cost on the tuning seeds).
+# Grid sigma {0.03, 0.1} x knots {4, 10}, 5 seeds: sigma 0.03 on 4 knots is lowest (0.67 of hold; 0.1/4: 0.70).
 object_picking/spline:
   sigma: 0.03
   num_knots: 4
-# the latent planners explore the arm with the same splines as the baseline (not run on object picking yet)
+# the latent planners explore the arm with the same splines as the baseline
 object_picking/latent:
   other_sigma: 0.03
   other_knots: 4

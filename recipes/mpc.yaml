@@ -39,14 +39,22 @@ vae:
 ball_rolling/spline:
   sigma: 0.2
   num_knots: 4
-# the latent planners plan the wrist with the baseline's chosen splines
+# the latent planners plan the wrist with the baseline's chosen splines. Latent grid p {0.05, 0.1, 0.2} x sigma
+# {0.02, 0.05, 0.1, 0.2}, seeds 100-102 only (time): p 0.05 with sigma 0.1 is lowest (0.36 of hold; the 12 settings
+# span 0.36-0.45, within about two seed std of each other); the ablations run with the same settings (they change
+# the tokenizer only).
 ball_rolling/latent:
+  flip_prob: 0.05
+  sigma: 0.1
   other_sigma: 0.2
   other_knots: 4
 ball_rolling/latent-unconditional:
+  flip_prob: 0.05
+  sigma: 0.1
   other_sigma: 0.2
   other_knots: 4
 ball_rolling/vae:
+  sigma: 0.1
   other_sigma: 0.2
   other_knots: 4
 # MJPC's default exploration (sigma 0.1 of half the ctrl range on 10 knots) moves the FR3 arm's joints (ranges
@@ -55,7 +63,8 @@ ball_rolling/vae:
 object_picking/spline:
   sigma: 0.03
   num_knots: 4
-# the latent planners explore the arm with the same splines as the baseline
+# the latent planners explore the arm with the same splines as the baseline; their p and sigma stay the latent
+# section's (object picking had no latent grid)
 object_picking/latent:
   other_sigma: 0.03
   other_knots: 4

@@ -70,7 +70,7 @@ TUNE_SEEDS = tuple(range(100, 105))
 #: planners' wrist / arm splines (other_sigma, other_knots) follow the task's spline choice, set in mpc.yaml.
 TUNE_GRID = {
     ("ball_rolling", "spline"): {"sigma": [0.05, 0.1, 0.2], "num_knots": [4, 10]},
-    ("ball_rolling", "latent"): {"flip_prob": [0.05, 0.1, 0.2], "sigma": [0.02, 0.05]},
+    ("ball_rolling", "latent"): {"flip_prob": [0.05, 0.1, 0.2], "sigma": [0.02, 0.05, 0.1, 0.2]},
     ("object_picking", "spline"): {"sigma": [0.03, 0.1], "num_knots": [4, 10]},
 }
 EXPERIMENTS = ("nsweep", "penalty", "tune", "timestep")

@@ -647,7 +647,8 @@ def main(argv=None) -> int:
         truncate_csv_logs(out, frames)
 
     # collector
-    collector = make_collector(cfg, env, actor, frames, tokenizer)
+    # a multi-process collector's state_dict carries its own frame count: build it for the whole run then
+    collector = make_collector(cfg, env, actor, frames if cfg.collector_workers == 1 else 0, tokenizer)
     if ckpt is not None:
         if cfg.collector_workers == 1 and "env" in ckpt:
             restore_env_state(env, collector, ckpt["env"])
@@ -665,12 +666,10 @@ def main(argv=None) -> int:
     def train_vecnorm_state() -> dict:
         if env is not None:
             return vecnorm_of(env).state_dict()
-        sd = collector.state_dict()  # worker 0's statistics (each worker normalises its own envs)
-        prefix = "transform."
-        worker = sd["worker0"]["env_state_dict"]
-        idx = next(i for i, t in enumerate(_transform_names(cfg)) if t == "VecNormV2")
-        pre = f"{idx}."
-        return {k[len(pre):]: v for k, v in worker.items() if k.startswith(pre) and not k.startswith(prefix)}
+        # worker 0's statistics (each worker normalises its own envs), from its TransformedEnv's transform stack
+        worker = collector.state_dict()["worker0"]["env_state_dict"]
+        prefix = f"transforms.{_transform_names(cfg).index('VecNormV2')}."
+        return {k[len(prefix):]: v for k, v in worker.items() if k.startswith(prefix)}
 
     def run_eval() -> dict:
         video = out / "videos" / f"eval_{frames:010d}.mp4" if cfg.video else None
@@ -687,52 +686,56 @@ def main(argv=None) -> int:
     bar = tqdm(total=cfg.num_batches * cfg.frames_per_batch, initial=frames, unit="frame", dynamic_ncols=True,
                desc=f"{cfg.task} {'chunked' if cfg.chunks else 'plain'} s{cfg.seed}")
     stopped = False
-    t_collect = time.perf_counter()
-    for data in collector:
-        log_info = {"train/collect_seconds": time.perf_counter() - t_collect}
-        frames += data.numel()
-        batches += 1
-        bar.update(data.numel())
-        ended = data["next", K.DONE][..., 0]
-        if ended.any():
-            log_info["train/return"] = float(data["next", K.EPISODE_REWARD][..., 0][ended].mean())
-            log_info["train/episode_length"] = float(data["next", K.STEP_COUNT][..., 0][ended].float().mean())
-        log_info["train/reward"] = float(data["next", K.REWARD].mean())
-        if cfg.chunks:
-            log_info["train/chunk_triggers_per_step"] = float(data["next", K.CHUNK_TRIGGER].float().mean())
-
-        t_train = time.perf_counter()
-        log_info["train/std"] = float(data["scale"].mean())
-        info, updates = ppo_update(cfg, data, adv_module, loss_module, optim, updates, total_updates)
-        log_info.update(info)
-        log_info["train/train_seconds"] = time.perf_counter() - t_train
-        collector.update_policy_weights_()
-
-        last = batches == cfg.num_batches or (args.stop_after is not None and batches >= args.stop_after)
-        eval_due = cfg.eval_every and (frames // cfg.eval_every) > ((frames - data.numel()) // cfg.eval_every)
-        if eval_due or batches == cfg.num_batches:
-            last_eval = run_eval()
-            bar.set_postfix({"eval_return": f"{last_eval['return']:.1f}",
-                             metric_name: f"{last_eval[metric_name]:.2f}"}, refresh=False)
-        for name, value in log_info.items():
-            if math.isfinite(value):
-                logger.log_scalar(name, value, frames)
-        if (cfg.checkpoint_every and batches % cfg.checkpoint_every == 0) or last:
-            state = {"frames": frames, "batches": batches, "updates": updates, "actor": actor.state_dict(),
-                     "critic": critic.state_dict(), "optim": optim.state_dict(), "torch_rng": torch.get_rng_state(),
-                     "hold": hold, "last_eval": last_eval, "config": cfg.to_dict(),
-                     "wall_s": wall_before + time.perf_counter() - t_start}
-            if env is not None:
-                state["env"] = env_state(env, collector)
-            else:
-                state["collector"] = collector.state_dict()
-            save_checkpoint(out, state)
-        if args.stop_after is not None and batches >= args.stop_after and batches < cfg.num_batches:
-            stopped = True
-            break
+    try:  # a failing step must not leave collector workers waiting
         t_collect = time.perf_counter()
-    bar.close()
-    collector.shutdown()
+        for data in collector:
+            log_info = {"train/collect_seconds": time.perf_counter() - t_collect}
+            frames += data.numel()
+            batches += 1
+            bar.update(data.numel())
+            ended = data["next", K.DONE][..., 0]
+            if ended.any():
+                log_info["train/return"] = float(data["next", K.EPISODE_REWARD][..., 0][ended].mean())
+                log_info["train/episode_length"] = float(data["next", K.STEP_COUNT][..., 0][ended].float().mean())
+            log_info["train/reward"] = float(data["next", K.REWARD].mean())
+            if cfg.chunks:
+                log_info["train/chunk_triggers_per_step"] = float(data["next", K.CHUNK_TRIGGER].float().mean())
+
+            t_train = time.perf_counter()
+            log_info["train/std"] = float(data["scale"].mean())
+            info, updates = ppo_update(cfg, data, adv_module, loss_module, optim, updates, total_updates)
+            log_info.update(info)
+            log_info["train/train_seconds"] = time.perf_counter() - t_train
+            collector.update_policy_weights_()
+
+            last = batches == cfg.num_batches or (args.stop_after is not None and batches >= args.stop_after)
+            eval_due = cfg.eval_every and (frames // cfg.eval_every) > ((frames - data.numel()) // cfg.eval_every)
+            if eval_due or batches == cfg.num_batches:
+                last_eval = run_eval()
+                bar.set_postfix({"eval_return": f"{last_eval['return']:.1f}",
+                                 metric_name: f"{last_eval[metric_name]:.2f}"}, refresh=False)
+            for name, value in log_info.items():
+                if math.isfinite(value):
+                    logger.log_scalar(name, value, frames)
+            if (cfg.checkpoint_every and batches % cfg.checkpoint_every == 0) or last:
+                state = {"frames": frames, "batches": batches, "updates": updates, "actor": actor.state_dict(),
+                         "critic": critic.state_dict(), "optim": optim.state_dict(), "torch_rng": torch.get_rng_state(),
+                         "hold": hold, "last_eval": last_eval, "config": cfg.to_dict(),
+                         "wall_s": wall_before + time.perf_counter() - t_start}
+                if env is not None:
+                    state["env"] = env_state(env, collector)
+                else:
+                    state["collector"] = collector.state_dict()
+                save_checkpoint(out, state)
+            if args.stop_after is not None and batches >= args.stop_after and batches < cfg.num_batches:
+                stopped = True
+                break
+            if batches >= cfg.num_batches:
+                break
+            t_collect = time.perf_counter()
+    finally:
+        bar.close()
+        collector.shutdown()
     if env is not None and not env.is_closed:
         env.close()
     seconds = wall_before + time.perf_counter() - t_start

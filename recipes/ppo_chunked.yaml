@@ -35,16 +35,17 @@ cube_reorientation:
 gpu/cube_reorientation:
   env_kwargs: {goals: uniform}
 presets:
-  # about 10 minutes on this shared 2-core machine (measured: docs/rl.md)
+  # about 10 minutes on one core of this 2-core machine at ~450 frames/s (measured: docs/rl.md); under heavy
+  # load from other jobs it takes longer
   quick:
     num_envs: 32
     steps_per_batch: 32
-    total_frames: 61440
+    total_frames: 245760
     max_episode_steps: 200
     hidden: [128, 128]
-    eval_every: 10240
+    eval_every: 20480
     eval_envs: 16
-    checkpoint_every: 10
+    checkpoint_every: 20
   default: {}
   # the paper's scale: 4096 envs (the physics still steps on the CPU cores; the networks on the GPU)
   gpu:

@@ -778,7 +778,8 @@ def read_scalar(run: Path, name: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 def plot_runs(runs: list[Path], out: Path | None) -> int:
-    """Mean and std over seeds of the eval curves, chunked vs plain, against frames; one PNG per call."""
+    """Mean and std over seeds of the eval curves, chunked vs plain, against frames; one PNG per call. The return
+    is drawn against each run's own hold-still return (the same eval envs), which takes out how hard its goals are."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -805,6 +806,9 @@ def plot_runs(runs: list[Path], out: Path | None) -> int:
         summary[label] = {"runs": len(group), "seeds": sorted(configs[r]["seed"] for r in group)}
         for ax, name in zip(axes, ("return", metric)):
             curves = [read_scalar(r, f"eval/{name}") for r in group]
+            if name == "return":  # against each run's own hold-still return (its eval envs): goal luck cancels
+                holds = [read_scalar(r, "eval/hold_return")[1] for r in group]
+                curves = [(s, v - h[0]) for (s, v), h in zip(curves, holds) if len(h)]
             curves = [c for c in curves if len(c[0])]
             if not curves:
                 continue
@@ -814,15 +818,21 @@ def plot_runs(runs: list[Path], out: Path | None) -> int:
             mean, std = ys.mean(0), ys.std(0)
             ax.plot(grid, mean, color=colour, label=f"{label} ({len(curves)} seeds)")
             ax.fill_between(grid, mean - std, mean + std, color=colour, alpha=0.25)
-            summary[label][f"final_{name}_mean"] = float(mean[-1])
-            summary[label][f"final_{name}_std"] = float(std[-1])
+            key = "return_minus_hold" if name == "return" else name
+            summary[label][f"final_{key}_mean"] = float(mean[-1])
+            summary[label][f"final_{key}_std"] = float(std[-1])
             summary[label]["frames"] = int(grid[-1])
     hold = [read_scalar(r, "eval/hold_return")[1] for r in configs]
     hold = [h[0] for h in hold if len(h)]
+    axes[0].axhline(0.0, color="grey", linestyle="--", label="hold still")
     if hold:
-        axes[0].axhline(float(np.mean(hold)), color="grey", linestyle="--", label="hold still")
         summary["hold_return_mean"] = float(np.mean(hold))
-    for ax, name in zip(axes, ("eval return", metric.replace("_", " "))):
+    hold_metric = [read_scalar(r, f"eval/hold_{metric}")[1] for r in configs]
+    hold_metric = [h[0] for h in hold_metric if len(h)]
+    if hold_metric:
+        axes[1].axhline(float(np.mean(hold_metric)), color="grey", linestyle="--", label="hold still")
+        summary[f"hold_{metric}_mean"] = float(np.mean(hold_metric))
+    for ax, name in zip(axes, ("eval return - hold-still return", metric.replace("_", " "))):
         ax.set_xlabel("env frames")
         ax.set_ylabel(name)
         ax.grid(alpha=0.3)

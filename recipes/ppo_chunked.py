@@ -543,6 +543,13 @@ def evaluate(cfg: PPOConfig, actor, train_vecnorm_state: dict, tokenizer, video:
 def make_logger(cfg: PPOConfig, out: Path):
     from torchrl.record.loggers import get_logger
 
+    check_logger(cfg)
+    kwargs = {"wandb_kwargs": {"config": cfg.to_dict(), "project": "vqace-ppo"}} if cfg.logger == "wandb" else {}
+    return get_logger(cfg.logger, logger_name=str(out), experiment_name="logs", **kwargs)
+
+
+def check_logger(cfg: PPOConfig) -> None:
+    """A TensorBoard / W&B logger that is not installed fails before any env is built."""
     if cfg.logger == "tensorboard":
         try:
             import tensorboard  # noqa: F401
@@ -553,8 +560,6 @@ def make_logger(cfg: PPOConfig, out: Path):
             import wandb  # noqa: F401
         except ImportError:
             raise MissingDependencyError("logger: wandb is not installed (pip install wandb)") from None
-    kwargs = {"wandb_kwargs": {"config": cfg.to_dict(), "project": "vqace-ppo"}} if cfg.logger == "wandb" else {}
-    return get_logger(cfg.logger, logger_name=str(out), experiment_name="logs", **kwargs)
 
 
 def truncate_csv_logs(out: Path, frames: int) -> None:
@@ -609,6 +614,7 @@ def main(argv=None) -> int:
     if args.plot:
         return plot_runs(args.plot, args.plot_out)
     cfg = build_config(args)
+    check_logger(cfg)
     torch.set_num_threads(1)
     import torchrl  # noqa: F401  (it sets its logger's level on import: quiet it after)
 

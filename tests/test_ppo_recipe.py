@@ -107,8 +107,11 @@ def test_resume_can_extend_but_not_reshape_a_run(recipe, tmp_path, capsys):
     (["--preset", "huge"], ["--preset", "huge"]),
     (["--set", "nonsense"], ["FIELD=VALUE"]),
     (["--collector-workers", "3"], ["collector_workers"]),
+    (["--logger", "tensorboard"], ["tensorboard is not installed"]),
 ])
 def test_bad_input_is_one_line(recipe, tmp_path, capsys, argv, words):
+    if "tensorboard" in argv and importlib.util.find_spec("tensorboard") is not None:
+        pytest.skip("tensorboard is installed here")
     code, summary, err = run(recipe, ["--output-dir", str(tmp_path / "x")] + argv, capsys)
     assert code == 2 and summary is None
     lines = err.strip().splitlines()

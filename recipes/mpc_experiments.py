@@ -277,7 +277,10 @@ def group(rows: list[dict], *fields) -> dict[tuple, list[dict]]:
     groups: dict[tuple, list[dict]] = {}
     for r in rows:
         groups.setdefault(tuple(_hashable(r[f]) for f in fields), []).append(r)
-    return dict(sorted(groups.items(), key=lambda kv: tuple(str(x) for x in kv[0])))
+    def order(key):  # numbers in numeric order (N = 10, 40, 200), anything else (None, names) by its text after them
+        return tuple((0, x, "") if isinstance(x, (int, float)) else (1, 0, str(x)) for x in key)
+
+    return dict(sorted(groups.items(), key=lambda kv: order(kv[0])))
 
 
 def _hashable(value):

@@ -38,6 +38,7 @@ baseline.
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import functools
 import json
@@ -509,7 +510,8 @@ def evaluate(cfg: PPOConfig, actor, train_vecnorm_state: dict, tokenizer, video:
     frames = [] if video is not None and not _NO_VIDEO else None
     try:
         norm = vecnorm_of(env)
-        norm.load_state_dict(train_vecnorm_state)
+        # a copy: VecNormV2's state_dict holds its live statistics, which the eval env must never share
+        norm.load_state_dict(copy.deepcopy(train_vecnorm_state))
         norm.freeze()
 
         def render(e, _td):

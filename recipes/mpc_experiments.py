@@ -320,14 +320,15 @@ def _save(fig, path: Path) -> None:
     tmp.replace(path)
 
 
-def plot_nsweep(rows: list[dict], path: Path, planning_timestep: float) -> bool:
+def plot_nsweep(rows: list[dict], path: Path, planning_timestep: float, seconds: dict[str, float]) -> bool:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     rows = [r for r in with_hold(rows) if r["compute_penalty"] is None and not r["setting"]
-            and r["planning_timestep"] == planning_timestep and r["planner"] in ("spline", "latent")]
+            and r["planning_timestep"] == planning_timestep and r["planner"] in ("spline", "latent")
+            and r["seconds"] == seconds[r["task"]]]  # the preset's episodes (not the timestep experiment's 1-s ones)
     if not rows:
         return False
     tasks = sorted({r["task"] for r in rows})
@@ -436,7 +437,8 @@ def main(argv=None) -> int:
         rows = read_results(out)
         suffix = "_quick" if args.quick else ""
         plots = []
-        for name, fn in (("nsweep", lambda r, p: plot_nsweep(r, p, args.planning_timestep)),
+        seconds = {t: args.seconds or (QUICK_SECONDS if args.quick else SECONDS[t]) for t in TASKS}
+        for name, fn in (("nsweep", lambda r, p: plot_nsweep(r, p, args.planning_timestep, seconds)),
                          ("penalty", plot_penalty)):
             path = args.plot_dir / f"mpc_{name}{suffix}.png"
             if fn(rows, path):

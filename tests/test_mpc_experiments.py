@@ -108,7 +108,7 @@ def test_plot_writes_the_figures_and_the_table(exp, tiny, tmp_path, capsys):
     for experiment in ("nsweep", "penalty"):
         assert exp.main(["--experiment", experiment, "--seeds", "0", "1", "--output-dir", str(out)] + n4(tiny)) == 0
     capsys.readouterr()
-    assert exp.main(["--plot", "--output-dir", str(out), "--plot-dir", str(img)]) == 0
+    assert exp.main(["--plot", "--output-dir", str(out), "--plot-dir", str(img), "--seconds", "0.1"]) == 0
     text = capsys.readouterr().out
     summary = json.loads(text.strip().splitlines()[-1])
     assert sorted(Path(p).name for p in summary["plots"]) == ["mpc_nsweep.png", "mpc_penalty.png"]

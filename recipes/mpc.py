@@ -36,7 +36,7 @@ from torchrl.envs import InitTracker, TransformedEnv
 from tqdm import tqdm
 
 from vqace import keys as K
-from vqace.cli import main_wrapper
+from vqace.cli import main_wrapper, read_yaml_mapping
 from vqace.envs import make_env
 from vqace.errors import CompatibilityError, InputError
 from vqace.policies.mpc import LatentSampling, LatentSamplingConfig, PredictiveSampling, PredictiveSamplingConfig
@@ -85,14 +85,7 @@ def parse_args(argv):
 
 def planner_config(args):
     cls, _ = PLANNERS[args.planner]
-    try:
-        sections = yaml.safe_load(args.config.read_text()) or {}
-    except OSError as exc:
-        raise InputError(f"{args.config}: cannot read: {exc.strerror}") from None
-    except yaml.YAMLError as exc:
-        raise InputError(f"{args.config}: not valid YAML: {' '.join(str(exc).split())}") from None
-    if not isinstance(sections, dict):
-        raise InputError(f"{args.config}: expected one mapping per planner")
+    sections = read_yaml_mapping(args.config, "planner sections")
     fields = dict(sections.get(args.planner) or {})
     fields.update(sections.get(f"{args.task}/{args.planner}") or {})  # a task's own settings of that planner
     for item in args.overrides:

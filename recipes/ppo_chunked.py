@@ -56,7 +56,7 @@ import yaml
 from tqdm import tqdm
 
 from vqace import keys as K
-from vqace.cli import main_wrapper
+from vqace.cli import main_wrapper, read_yaml_mapping
 from vqace.errors import InputError, MissingDependencyError, reject_unknown_fields
 
 log = logging.getLogger("ppo_chunked")
@@ -236,18 +236,6 @@ def parse_args(argv):
     return p.parse_args(argv)
 
 
-def _read_yaml(path: Path) -> dict:
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read: {exc.strerror}") from None
-    except yaml.YAMLError as exc:
-        raise InputError(f"{path}: not valid YAML: {' '.join(str(exc).split())}") from None
-    if not isinstance(data, dict):
-        raise InputError(f"{path}: expected a mapping of PPOConfig fields")
-    return data
-
-
 def build_config(args) -> PPOConfig:
     """Defaults < YAML top level < its preset < flags < ``--set``; with ``--resume`` the run's config.json first."""
     if args.resume:
@@ -261,7 +249,7 @@ def build_config(args) -> PPOConfig:
         if args.preset:
             raise InputError("--preset: a resumed run keeps its config.json; change single fields with --set")
     else:
-        data = _read_yaml(args.config)
+        data = read_yaml_mapping(args.config, "PPOConfig fields")
         presets = data.pop("presets", None) or {}
         if not isinstance(presets, dict):
             raise InputError(f"{args.config}: presets: expected a mapping of preset names to fields")

@@ -22,10 +22,9 @@ import os
 import sys
 from pathlib import Path
 
-import yaml
 from tqdm import tqdm
 
-from vqace.cli import main_wrapper
+from vqace.cli import main_wrapper, read_yaml_mapping
 from vqace.demo import DEFAULT_DATASET
 from vqace.errors import InputError
 from vqace.policies.vqace.training import PRESETS, QUANTIZER_CHOICES, TrainConfig, train
@@ -68,14 +67,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 def build_config(args: argparse.Namespace) -> TrainConfig:
     fields = {}
     if args.config:
-        if not args.config.is_file():
-            raise InputError(f"{args.config}: config file not found")
-        try:
-            fields = yaml.safe_load(args.config.read_text()) or {}
-        except yaml.YAMLError as exc:
-            raise InputError(f"{args.config}: not valid YAML: {exc}") from None
-        if not isinstance(fields, dict):
-            raise InputError(f"{args.config}: expected a mapping of TrainConfig fields")
+        fields = read_yaml_mapping(args.config, "TrainConfig fields")
     flags = {"dataset": args.dataset, "output_dir": args.output_dir, "preset": args.preset, "steps": args.steps,
              "batch_size": args.batch_size, "lr": args.lr,
              "lr_step_epochs": args.lr_step_epochs, "lr_gamma": args.lr_gamma, "device": args.device, "seed": args.seed,

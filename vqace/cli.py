@@ -5,8 +5,9 @@ from __future__ import annotations
 import functools
 import logging
 import sys
+from pathlib import Path
 
-from vqace.errors import VQACEError
+from vqace.errors import InputError, VQACEError
 
 EXIT_USER_ERROR = 2
 
@@ -30,3 +31,29 @@ def main_wrapper(prog: str):
         return wrapped
 
     return deco
+
+
+def read_yaml_mapping(path: str | Path, what: str) -> dict:
+    """A recipe's YAML config file as a dict (empty file: ``{}``).
+
+    Args:
+        path: the file.
+        what: what its top level maps, for the error (e.g. ``"TrainConfig fields"``).
+
+    Raises:
+        InputError: one line naming the file: missing / unreadable, not valid YAML, or not a mapping.
+    """
+    import yaml
+
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except FileNotFoundError:
+        raise InputError(f"{path}: config file not found") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read: {exc.strerror}") from None
+    except yaml.YAMLError as exc:
+        raise InputError(f"{path}: not valid YAML: {' '.join(str(exc).split())}") from None
+    if not isinstance(data, dict):
+        raise InputError(f"{path}: expected a mapping of {what}")
+    return data

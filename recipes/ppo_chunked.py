@@ -46,6 +46,7 @@ import logging
 import math
 import sys
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -58,6 +59,10 @@ from tqdm import tqdm
 from vqace import keys as K
 from vqace.cli import main_wrapper, read_yaml_mapping
 from vqace.errors import InputError, MissingDependencyError, reject_unknown_fields
+
+# VecNormV2 over a batched env works (tests/test_ppo_recipe.py checks the statistics and the resume); TorchRL 0.15
+# warns at every call that batched containers are "experimental", which would bury the progress bar.
+warnings.filterwarnings("ignore", message="Support of VecNormV2 for containers with non-empty batch-size")
 
 log = logging.getLogger("ppo_chunked")
 

@@ -31,12 +31,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import yaml
 from torchrl.envs import InitTracker, TransformedEnv
 from tqdm import tqdm
 
 from vqace import keys as K
-from vqace.cli import main_wrapper, read_yaml_mapping
+from vqace.cli import main_wrapper, parse_overrides, read_yaml_mapping
 from vqace.envs import make_env
 from vqace.errors import CompatibilityError, InputError
 from vqace.policies.mpc import LatentSampling, LatentSamplingConfig, PredictiveSampling, PredictiveSamplingConfig
@@ -88,11 +87,7 @@ def planner_config(args):
     sections = read_yaml_mapping(args.config, "planner sections")
     fields = dict(sections.get(args.planner) or {})
     fields.update(sections.get(f"{args.task}/{args.planner}") or {})  # a task's own settings of that planner
-    for item in args.overrides:
-        name, sep, value = item.partition("=")
-        if not sep or not name:
-            raise InputError(f"--set: expected FIELD=VALUE, got {item!r}")
-        fields[name.strip()] = yaml.safe_load(value)
+    fields.update(parse_overrides(args.overrides))
     fields.update(task=args.task, num_samples=args.samples)
     for flag, name in (("horizon", "horizon"), ("planning_timestep", "planning_timestep"),
                        ("compute_penalty", "compute_penalty"), ("nthread", "nthread")):

@@ -53,11 +53,10 @@ from typing import Any
 
 import numpy as np
 import torch
-import yaml
 from tqdm import tqdm
 
 from vqace import keys as K
-from vqace.cli import main_wrapper, read_yaml_mapping
+from vqace.cli import main_wrapper, parse_overrides, read_yaml_mapping
 from vqace.errors import InputError, MissingDependencyError, reject_unknown_fields
 
 # VecNormV2 over a batched env works (tests/test_ppo_recipe.py checks the statistics and the resume); TorchRL 0.15
@@ -281,11 +280,7 @@ def build_config(args) -> PPOConfig:
         fields["chunks"] = False
     if args.no_video:
         fields["video"] = False
-    for item in args.overrides:
-        name, sep, value = item.partition("=")
-        if not sep or not name.strip():
-            raise InputError(f"--set: expected FIELD=VALUE, got {item!r}")
-        fields[name.strip()] = yaml.safe_load(value)
+    fields.update(parse_overrides(args.overrides))
     cfg = PPOConfig.from_dict(fields, where=where)
     if args.resume:
         for name, value in saved.items():

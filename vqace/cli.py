@@ -57,3 +57,23 @@ def read_yaml_mapping(path: str | Path, what: str) -> dict:
     if not isinstance(data, dict):
         raise InputError(f"{path}: expected a mapping of {what}")
     return data
+
+
+def parse_overrides(items) -> dict:
+    """``--set FIELD=VALUE`` items as ``{field: value}``, each value parsed as YAML (``3`` -> int, ``[1, 2]`` -> list).
+
+    Raises:
+        InputError: an item without ``=`` or a field name, or a value that is not valid YAML.
+    """
+    import yaml
+
+    fields = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or not name.strip():
+            raise InputError(f"--set: expected FIELD=VALUE, got {item!r}")
+        try:
+            fields[name.strip()] = yaml.safe_load(value)
+        except yaml.YAMLError as exc:
+            raise InputError(f"--set {name.strip()}: not a valid YAML value: {' '.join(str(exc).split())}") from None
+    return fields

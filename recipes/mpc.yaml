@@ -40,8 +40,8 @@ ball_rolling/spline:
   sigma: 0.2
   num_knots: 4
 # the latent planners plan the wrist with the baseline's chosen splines. Latent grid p {0.05, 0.1, 0.2} x sigma
-# {0.02, 0.05, 0.1, 0.2}, seeds 100-102 only (time): p 0.05 with sigma 0.1 is lowest (0.36 of hold; the 12 settings
-# span 0.36-0.45, within about two seed std of each other); the ablations run with the same settings (they change
+# {0.02, 0.05, 0.1, 0.2}, seeds 100-104: p 0.05 with sigma 0.1 is lowest (0.36 of hold; the 12 settings span
+# 0.36-0.45, within about two seed std of each other; chosen on seeds 100-102, unchanged by 103-104); the ablations run with the same settings (they change
 # the tokenizer only).
 ball_rolling/latent:
   flip_prob: 0.05
@@ -63,14 +63,21 @@ ball_rolling/vae:
 object_picking/spline:
   sigma: 0.03
   num_knots: 4
-# the latent planners explore the arm with the same splines as the baseline; their p and sigma stay the latent
-# section's (object picking had no latent grid)
+# the latent planners explore the arm with the same splines as the baseline. Latent grid p {0.05, 0.1, 0.2} x
+# sigma {0.02, 0.05, 0.1, 0.2}, seeds 100-104: p 0.1 with sigma 0.1 is lowest (0.62 of hold; the 12 settings span
+# 0.62-0.73, within one seed std of each other; the latent section's p 0.1 / sigma 0.05: 0.70); the ablations run
+# with the same settings.
 object_picking/latent:
+  flip_prob: 0.1
+  sigma: 0.1
   other_sigma: 0.03
   other_knots: 4
 object_picking/latent-unconditional:
+  flip_prob: 0.1
+  sigma: 0.1
   other_sigma: 0.03
   other_knots: 4
 object_picking/vae:
+  sigma: 0.1
   other_sigma: 0.03
   other_knots: 4

@@ -72,6 +72,7 @@ TUNE_GRID = {
     ("ball_rolling", "spline"): {"sigma": [0.05, 0.1, 0.2], "num_knots": [4, 10]},
     ("ball_rolling", "latent"): {"flip_prob": [0.05, 0.1, 0.2], "sigma": [0.02, 0.05, 0.1, 0.2]},
     ("object_picking", "spline"): {"sigma": [0.03, 0.1], "num_knots": [4, 10]},
+    ("object_picking", "latent"): {"flip_prob": [0.05, 0.1, 0.2], "sigma": [0.02, 0.05, 0.1, 0.2]},
 }
 EXPERIMENTS = ("nsweep", "penalty", "tune", "timestep")
 

@@ -95,7 +95,7 @@ def test_full_presets_enumerate_the_issue_grids(exp, tmp_path):
     assert len(penalty) == 2 * 4 * 10 and {c.compute_penalty for c in penalty} == {0.1}
     assert {c.samples for c in penalty} == {40}
     tune = [c for c in cells("--experiment", "tune") if c.planner != "hold"]
-    assert len(tune) == 5 * (6 + 12 + 4) and {c.seed for c in tune} == set(range(100, 105))
+    assert len(tune) == 5 * (6 + 12 + 4 + 12) and {c.seed for c in tune} == set(range(100, 105))
     assert {c.samples for c in tune} == {16} and {c.seconds for c in tune} == {2.0}
     timestep = [c for c in cells("--experiment", "timestep") if c.planner != "hold"]
     assert {c.planning_timestep for c in timestep} == {0.002, 0.01} and len(timestep) == 2 * 2 * 3

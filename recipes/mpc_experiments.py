@@ -270,7 +270,8 @@ def with_hold(rows: list[dict]) -> list[dict]:
         h = holds.get((r["task"], r["seed"], r["seconds"]))
         if r["planner"] != HOLD and h is not None:
             out.append(dict(r, hold_cost=h["cost"], hold_task_metric=h.get("task_metric"),
-                            hold_success=h["success"], ratio=r["cost"] / h["cost"]))
+                            hold_success=h["success"], hold_terminated=h.get("terminated", False),
+                            ratio=r["cost"] / h["cost"]))
     return out
 
 
@@ -298,9 +299,9 @@ FIELDS = ("task", "planner", "samples", "planning_timestep", "compute_penalty", 
 
 def table(rows: list[dict]) -> str:
     """Markdown: one line per (task, planner, N, planning model, protocol, episode length, setting), mean ± std over
-    seeds."""
+    seeds; ``dropped`` counts the episodes that ended early, the planner's and (in brackets) their hold episodes'."""
     lines = ["| task | planner | N | dt (s) | R | s | setting | seeds | cost | cost / hold | task_metric "
-             "(hold) | success (hold) | planning_ms |", "|" + "---|" * 13]
+             "(hold) | success (hold) | dropped (hold) | planning_ms |", "|" + "---|" * 14]
     for key, rs in group(with_hold(rows), *FIELDS).items():
         task, planner, n, dt, r, seconds, setting = key
         setting = ",".join(f"{k}={v}" for k, v in setting) or "-"
@@ -308,9 +309,11 @@ def table(rows: list[dict]) -> str:
         htm = [x["hold_task_metric"] for x in rs if x.get("hold_task_metric") is not None]
         metric = f"{np.mean(tm):.3f} ({np.mean(htm):.3f})" if tm and htm else "-"
         success = f"{np.mean([x['success'] for x in rs]):.2f} ({np.mean([x['hold_success'] for x in rs]):.2f})"
+        # episodes that ended early (the ball dropped): their last step's cost stands for the rest (docs/mpc.md)
+        dropped = f"{sum(bool(x.get('terminated')) for x in rs)} ({sum(bool(x['hold_terminated']) for x in rs)})"
         lines.append(f"| {task} | {planner} | {n} | {dt} | {r} | {seconds:g} | {setting} | {len(rs)} | "
                      f"{_ms([x['cost'] for x in rs])} | {_ms([x['ratio'] for x in rs])} | {metric} | {success} | "
-                     f"{np.mean([x['planning_ms'] for x in rs]):.0f} |")
+                     f"{dropped} | {np.mean([x['planning_ms'] for x in rs]):.0f} |")
     return "\n".join(lines)
 
 

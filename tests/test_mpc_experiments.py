@@ -115,6 +115,13 @@ def test_plot_writes_the_figures_and_the_table(exp, tiny, tmp_path, capsys):
     assert all(Path(p).stat().st_size > 1000 for p in summary["plots"])
     lines = [line for line in text.splitlines() if line.startswith("| ball_rolling | spline")]
     assert len(lines) == 2 and all("| 2 |" in line for line in lines)  # protocols (a) and (b), two seeds each
+    rows = exp.with_hold(exp.read_results(out / "results.jsonl"))
+    for line in lines:  # the dropped column counts the terminated episodes, the planner's and their holds'
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        rs = [x for x in rows if x["planner"] == "spline" and x["task"] == "ball_rolling"
+              and str(x["compute_penalty"]) == cells[4]]
+        assert len(rs) == 2
+        assert cells[12] == f"{sum(x['terminated'] for x in rs)} ({sum(x['hold_terminated'] for x in rs)})"
     assert not list(img.glob("*.partial.png"))
 
 
@@ -128,3 +135,16 @@ def test_torn_line_is_skipped_and_bad_shard_is_one_line(exp, tiny, tmp_path, cap
     assert exp.main(["--experiment", "nsweep", "--output-dir", str(out), "--shard", "3/2"] + n4(tiny)) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--shard" in err[0]
+
+
+def test_table_counts_dropped_episodes(exp):
+    def row(planner, seed, cost, terminated):
+        return {"key": f"{planner}{seed}", "task": "ball_rolling", "planner": planner, "seed": seed, "seconds": 5.0,
+                "samples": None if planner == "hold" else 40, "planning_timestep": 0.01, "compute_penalty": None,
+                "setting": {}, "cost": cost, "task_metric": 1.0, "success": False, "terminated": terminated,
+                "planning_ms": 10.0}
+    rows = [row("hold", 0, 4.0, False), row("hold", 1, 4.0, True),
+            row("spline", 0, 2.0, True), row("spline", 1, 1.0, True)]
+    line = [x for x in exp.table(rows).splitlines() if x.startswith("| ball_rolling | spline")][0]
+    cells = [c.strip() for c in line.strip("|").split("|")]
+    assert cells[9] == "0.375 ± 0.177" and cells[12] == "2 (1)"

@@ -66,13 +66,15 @@ TUNE_SAMPLES = 16
 #: slower planner in proportion.
 PENALTY_R = 0.1
 TUNE_SEEDS = tuple(range(100, 105))
+#: The latent planner's p and sigma grid, the same on both tasks.
+LATENT_GRID = {"flip_prob": [0.05, 0.1, 0.2], "sigma": [0.02, 0.05, 0.1, 0.2]}
 #: (task, planner) -> the settings tried on the tuning seeds (``--set`` fields on top of recipes/mpc.yaml). The latent
 #: planners' wrist / arm splines (other_sigma, other_knots) follow the task's spline choice, set in mpc.yaml.
 TUNE_GRID = {
     ("ball_rolling", "spline"): {"sigma": [0.05, 0.1, 0.2], "num_knots": [4, 10]},
-    ("ball_rolling", "latent"): {"flip_prob": [0.05, 0.1, 0.2], "sigma": [0.02, 0.05, 0.1, 0.2]},
+    ("ball_rolling", "latent"): LATENT_GRID,
     ("object_picking", "spline"): {"sigma": [0.03, 0.1], "num_knots": [4, 10]},
-    ("object_picking", "latent"): {"flip_prob": [0.05, 0.1, 0.2], "sigma": [0.02, 0.05, 0.1, 0.2]},
+    ("object_picking", "latent"): LATENT_GRID,
 }
 EXPERIMENTS = ("nsweep", "penalty", "tune", "timestep")
 

@@ -41,8 +41,8 @@ ball_rolling/spline:
   num_knots: 4
 # the latent planners plan the wrist with the baseline's chosen splines. Latent grid p {0.05, 0.1, 0.2} x sigma
 # {0.02, 0.05, 0.1, 0.2}, seeds 100-104: p 0.05 with sigma 0.1 is lowest (0.36 of hold; the 12 settings span
-# 0.36-0.45, within about two seed std of each other; chosen on seeds 100-102, unchanged by 103-104); the ablations run with the same settings (they change
-# the tokenizer only).
+# 0.36-0.45, within about two seed std of each other; chosen on seeds 100-102, unchanged by 103-104); the ablations
+# run with the same settings (they change the tokenizer only).
 ball_rolling/latent:
   flip_prob: 0.05
   sigma: 0.1

@@ -57,6 +57,7 @@ from tqdm import tqdm
 
 from vqace import keys as K
 from vqace.cli import main_wrapper, parse_overrides, read_yaml_mapping
+from vqace.envs.transforms import ANCHORS
 from vqace.errors import InputError, MissingDependencyError, reject_unknown_fields
 
 # VecNormV2 over a batched env works (tests/test_ppo_recipe.py checks the statistics and the resume); TorchRL 0.15
@@ -95,6 +96,8 @@ class PPOConfig:
         nthread: C threads stepping each batch of envs.
         delta_max: the chunked arm's hand residual range (rad).
         u_max: the chunked arm's chunk-selection action range.
+        chunk_anchor: what the chunked arm's decodes are conditioned on: ``qpos`` (the paper's ``q_t``, the observed
+            hand pose) or ``target`` (the hand target being played); see :class:`ChunkedActionTransform`.
         moving_average: the plain mapping's moving average (1.0: the targets directly).
         hidden: hidden layer sizes of the actor and of the critic (two separate MLPs, ELU).
         init_std: the actor's state-independent pre-tanh std at initialisation.
@@ -122,6 +125,7 @@ class PPOConfig:
     nthread: int = 1
     delta_max: float = 0.1
     u_max: float = 0.25
+    chunk_anchor: str = "qpos"
     moving_average: float = 1.0
     hidden: list[int] = field(default_factory=lambda: [256, 256])
     init_std: float = 1.0
@@ -148,6 +152,8 @@ class PPOConfig:
 
         if self.task not in TASKS:
             fail("task", f"expected one of {list(TASKS)}, got {self.task!r}")
+        if self.chunk_anchor not in ANCHORS:
+            fail("chunk_anchor", f"expected one of {list(ANCHORS)}, got {self.chunk_anchor!r}")
         if self.logger not in LOGGERS:
             fail("logger", f"expected one of {list(LOGGERS)}, got {self.logger!r}")
         for name in ("chunks", "anneal_lr", "video"):
@@ -271,6 +277,7 @@ def build_config(args) -> PPOConfig:
             if layer is not None and not isinstance(layer, dict):
                 raise InputError(f"{args.config}: {name}: expected a mapping of PPOConfig fields")
             fields.update(layer or {})
+    from_file = dict(fields)
     flags = {"task": args.task, "tokenizer": args.tokenizer, "num_envs": args.num_envs,
              "total_frames": args.total_frames, "seed": args.seed, "device": args.device,
              "output_dir": None if args.output_dir is None else str(args.output_dir), "eval_every": args.eval_every,
@@ -281,7 +288,12 @@ def build_config(args) -> PPOConfig:
     if args.no_video:
         fields["video"] = False
     fields.update(parse_overrides(args.overrides))
-    cfg = PPOConfig.from_dict(fields, where=where)
+    try:
+        cfg = PPOConfig.from_dict(fields, where=where)
+    except InputError:
+        # name where the bad value came from: the file (it fails alone too) or the command line
+        PPOConfig.from_dict(from_file, where=where)
+        cfg = PPOConfig.from_dict(fields, where=f"the command line (flags and --set, over {where})")
     if args.resume:
         for name, value in saved.items():
             if name not in RESUMABLE and getattr(cfg, name) != value:
@@ -310,7 +322,8 @@ def make_env(cfg: PPOConfig, num_envs: int, seed: int, tokenizer=None):
         if tokenizer is None:
             tokenizer = load_tokenizer(cfg)
         env.append_transform(ChunkedActionTransform(tokenizer, delta_max=cfg.delta_max, u_max=cfg.u_max,
-                                                    moving_average=cfg.moving_average, seed=seed))
+                                                    moving_average=cfg.moving_average, seed=seed,
+                                                    anchor=cfg.chunk_anchor))
     else:
         env.append_transform(PlainActionTransform(moving_average=cfg.moving_average))
     env.append_transform(CatTensors(in_keys=actor_input_keys(cfg.chunks), out_key=K.POLICY_OBSERVATION,

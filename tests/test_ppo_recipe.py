@@ -102,7 +102,8 @@ def test_resume_can_extend_but_not_reshape_a_run(recipe, tmp_path, capsys):
 
 @pytest.mark.parametrize("argv, words", [
     (["--set", "lrr=1"], ["unknown field 'lrr'"]),
-    (["--set", "num_envs=0"], ["num_envs"]),
+    (["--set", "num_envs=0"], ["num_envs", "the command line"]),
+    (["--set", "chunk_anchor=ctrl"], ["chunk_anchor", "'qpos', 'target'", "the command line"]),
     (["--set", "num_minibatches=3"], ["num_minibatches"]),
     (["--preset", "huge"], ["--preset", "huge"]),
     (["--set", "nonsense"], ["FIELD=VALUE"]),
@@ -118,6 +119,13 @@ def test_bad_input_is_one_line(recipe, tmp_path, capsys, argv, words):
     assert len(lines) == 1 and lines[0].startswith("ppo_chunked: error:"), err
     for word in words:
         assert word in lines[0]
+
+
+def test_a_bad_config_file_is_named(recipe, tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("u_max: 0\n")
+    code, _, err = run(recipe, ["--config", str(bad), "--output-dir", str(tmp_path / "x")], capsys)
+    assert code == 2 and f"{bad}: PPOConfig.u_max" in err and "command line" not in err
 
 
 def test_resume_without_a_run_and_a_used_folder_fail_clearly(recipe, tmp_path, capsys):

@@ -96,8 +96,8 @@ def test_float64_env(tokenizer):
 class _Reference:
     """The paper's chunk-selection dynamics, one env at a time, written out plainly."""
 
-    def __init__(self, tokenizer, low, high, delta_max, u_max, seed, moving_average=1.0):
-        self.tok, self.low, self.high = tokenizer, low, high
+    def __init__(self, tokenizer, low, high, delta_max, u_max, seed, moving_average=1.0, anchor="qpos"):
+        self.tok, self.low, self.high, self.anchor = tokenizer, low, high, anchor
         self.delta_max, self.u_max, self.ma = delta_max, u_max, moving_average
         self.k, self.steps = tokenizer.config.codebook_size, tokenizer.config.short_chunk_steps
         self.gen = torch.Generator().manual_seed(seed)
@@ -131,7 +131,8 @@ class _Reference:
         s = e["x"] + u_s
         if float(s.max()) > 1.0:
             code = int(torch.argmax(s))
-            chunk = self.tok.decode_short(e["q"][None], torch.tensor([code]))[0]
+            q = e["q"] if self.anchor == "qpos" else u[:H]  # the observed pose, or the target played now
+            chunk = self.tok.decode_short(q[None], torch.tensor([code]))[0]
             e["chunk"] = [chunk[t] for t in range(self.steps)]
             e["x"] = torch.rand(1, self.k, generator=self.gen)[0]
             e["pos"] = 0
@@ -148,8 +149,9 @@ class _Reference:
         return e["chunk"][e["pos"]], e["x"], e["trigger"]
 
 
-@pytest.mark.parametrize("task,ma", [("cube_reorientation", 1.0), ("cube_stacking", 0.5)])
-def test_chunked_against_per_env_reference(task, ma, tokenizer, monkeypatch):
+@pytest.mark.parametrize("task,ma,anchor", [("cube_reorientation", 1.0, "qpos"), ("cube_stacking", 0.5, "qpos"),
+                                            ("cube_reorientation", 1.0, "target")])
+def test_chunked_against_per_env_reference(task, ma, anchor, tokenizer, monkeypatch):
     n, seed, steps = 5, 7, 100
     calls = []
     decode = tokenizer.decode_short
@@ -158,11 +160,12 @@ def test_chunked_against_per_env_reference(task, ma, tokenizer, monkeypatch):
         calls.append(int(index.shape[0]))
         return decode(q, index, *args, **kwargs)
 
-    transform = ChunkedActionTransform(tokenizer, delta_max=0.15, u_max=0.3, moving_average=ma, seed=seed)
+    transform = ChunkedActionTransform(tokenizer, delta_max=0.15, u_max=0.3, moving_average=ma, seed=seed,
+                                       anchor=anchor)
     env = _env(task, transform, num_envs=n, seed=1)
     base = env.base_env
     low, high = torch.as_tensor(base.ctrl_low).float(), torch.as_tensor(base.ctrl_high).float()
-    ref = _Reference(tokenizer, low, high, 0.15, 0.3, seed, moving_average=ma)
+    ref = _Reference(tokenizer, low, high, 0.15, 0.3, seed, moving_average=ma, anchor=anchor)
     monkeypatch.setattr(tokenizer, "decode_short", counting)  # the reference decodes before the transform sees it
 
     def check(td, where):
@@ -307,6 +310,8 @@ def test_wrong_tokenizer_refused(tokenizer):
         ChunkedActionTransform(VQACETokenizer.from_pretrained(REFERENCE_VAE))
     with pytest.raises(InputError, match="u_max"):
         ChunkedActionTransform(tokenizer, u_max=0.0)
+    with pytest.raises(InputError, match="anchor"):
+        ChunkedActionTransform(tokenizer, anchor="ctrl")
     with pytest.raises(InputError, match="moving_average"):
         PlainActionTransform(moving_average=0.0)
 

@@ -30,8 +30,8 @@ Chunked arm (:class:`ChunkedActionTransform`, the paper's section "RL with Actio
     - the non-hand DoF (the FR3 arm in cube_stacking, actuators 11..nu-1) act exactly as in the plain arm;
     - ``trigger_t = max(x_s + u_s) > 1``. On trigger the chunk becomes the one-token short chunk
       ``tokenizer.decode_short(q_t, argmax(x_s + u_s))`` (that code first, the other tokens code 0, the first
-      ``config.short_chunk_steps`` steps; ``q_t`` = the ``hand_qpos`` the policy observed when it chose the action)
-      and ``x_s`` is redrawn from U(0, 1)^K; otherwise ``x_s <- x_s + u_s`` (no floor: a policy that keeps pushing
+      ``config.short_chunk_steps`` steps; ``q_t`` = the ``hand_qpos`` the policy observed when it chose the action;
+      with ``anchor="target"``, the hand target this step plays instead) and ``x_s`` is redrawn from U(0, 1)^K; otherwise ``x_s <- x_s + u_s`` (no floor: a policy that keeps pushing
       a code down keeps it down). The new chunk is played from the next step on.
     - after a reset (also a partial one, TorchRL's ``_reset`` mask) the chunk holds the reset targets (the env's
       ctrl after the reset, every step) and ``x_s`` is drawn from U(0, 1)^K.
@@ -79,6 +79,8 @@ from vqace.errors import InputError
 from vqace.hand import joints as J
 
 log = logging.getLogger(__name__)
+
+ANCHORS = ("qpos", "target")  # what a chunk decode is conditioned on (ChunkedActionTransform's ``anchor``)
 
 
 def scale_to_range(action: torch.Tensor, low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
@@ -232,6 +234,11 @@ class ChunkedActionTransform(_HandActionTransform):
         seed: seed of the transform's own generator for the U(0, 1) draws of ``x_s`` (``None``: from
             ``torch.initial_seed()``); TorchRL's ``env.set_seed`` seeds the base env only, so pass it here.
         device: where the tokenizer decodes (``None``: the env's device).
+        anchor: the ``q_t`` a trigger decodes from: ``"qpos"`` (the paper's equations: the ``hand_qpos`` the policy
+            observed) or ``"target"`` (the hand target this step executes, ``a_t + delta`` clamped to the range).
+            Under contact the fingers sit short of their targets, so a ``qpos`` decode starts the new chunk at
+            the measured pose and drops the offset that was pressing on the object; ``"target"`` keeps it. The
+            tokenizer was trained on glove frames, where ``q_t`` is the commanded pose, not a measured one.
 
     The paper gives no values for ``delta_max`` and ``u_max``. The defaults: ``delta_max = 0.1`` rad (about a
     tenth of a finger joint's range); ``u_max = 0.25``, so that a policy whose ``u_s`` is uniformly random
@@ -240,7 +247,7 @@ class ChunkedActionTransform(_HandActionTransform):
     """
 
     def __init__(self, tokenizer, delta_max: float = 0.1, u_max: float = 0.25, moving_average: float = 1.0,
-                 seed: int | None = None, device: str | torch.device | None = None) -> None:
+                 seed: int | None = None, device: str | torch.device | None = None, anchor: str = "qpos") -> None:
         super().__init__(moving_average=moving_average)
         cfg = getattr(tokenizer, "config", None)
         if cfg is None or not hasattr(tokenizer, "decode_short"):
@@ -251,6 +258,8 @@ class ChunkedActionTransform(_HandActionTransform):
             raise InputError(f"delta_max: expected a non-negative residual range, got {delta_max}")
         if not u_max > 0:
             raise InputError(f"u_max: expected a positive range, got {u_max}")
+        if anchor not in ANCHORS:
+            raise InputError(f"anchor: expected one of {list(ANCHORS)}, got {anchor!r}")
         tokenizer.eval()
         tokenizer.requires_grad_(False)
         # not a submodule: the transform's state_dict holds its dynamic state only, never the tokenizer's weights
@@ -259,6 +268,7 @@ class ChunkedActionTransform(_HandActionTransform):
         self.chunk_steps = int(cfg.short_chunk_steps)
         self.delta_max = float(delta_max)
         self.u_max = float(u_max)
+        self.anchor = anchor
         self._decode_device = None if device is None else torch.device(device)
         self._gen = torch.Generator()
         self._gen.manual_seed(torch.initial_seed() if seed is None else int(seed))
@@ -347,8 +357,9 @@ class ChunkedActionTransform(_HandActionTransform):
         ids = trigger.nonzero().squeeze(1)
         if ids.numel():
             codes = select[ids].argmax(dim=1)
+            q = self._q[ids] if self.anchor == "qpos" else hand[ids]
             with torch.no_grad():
-                chunk = self._tokenizer.decode_short(self._q[ids].to(self._decode_device, self._decode_dtype),
+                chunk = self._tokenizer.decode_short(q.to(self._decode_device, self._decode_dtype),
                                                      codes.to(self._decode_device))  # (n, S, 11)
             self._chunk[ids] = chunk.to(self._device, self._dtype)
             x[ids] = self._draw(ids.numel())

@@ -19,3 +19,16 @@ def test_bench_prints_the_figures(capsys):
                 "chunked_vs_plain", "plain_vs_env", "train_frames_per_s"):
         assert out[key] > 0, key
     assert out["bounds"] == {"chunked_vs_plain": 0.85, "plain_vs_env": 0.7}
+
+
+def test_exploration_bench_scores_the_untrained_policies(capsys):
+    spec = importlib.util.spec_from_file_location("bench_ppo_exploration", BENCH.with_name("ppo_exploration.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    argv = ["--seeds", "0", "--set", "eval_envs=2", "--set", "max_episode_steps=20"]
+    assert module.main(argv) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["hold_return_minus_hold"] == 0.0 and out["hold_hand_excursion_rad"] == 0.0
+    for name in module.POLICIES[1:]:  # every other policy moves the fingers away from their reset targets
+        assert out[f"{name}_hand_excursion_rad"] > 0.01, name
+        assert 0.0 <= out[f"{name}_dropped"] <= 1.0

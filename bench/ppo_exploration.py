@@ -14,8 +14,8 @@ The recipe's eval episodes (``recipes/ppo_chunked.py``: its env, ``eval_envs`` e
 
 Per policy: the mean over ``--seeds`` of the return minus that seed's hold return, the mean drop and success
 figures, and ``hand_excursion_rad``, the hand targets' mean absolute distance from their reset values over the
-steps (how far the arm moves the fingers). It says how far from holding still each arm's early exploration lands, and whether the decoded chunks,
-played at random, keep the cube in hand.
+steps (how far the arm moves the fingers). It says how far from holding still each arm's early exploration lands,
+and whether the decoded chunks, played at random, keep the cube in hand.
 
 Usage: ``.venv/bin/python bench/ppo_exploration.py [--task cube_reorientation] [--preset quick] [--seeds 0 1 2]
 [--set FIELD=VALUE ...]``.
@@ -39,6 +39,7 @@ import torch  # noqa: E402
 
 from bench.ppo import load_recipe  # noqa: E402
 from vqace import keys as K  # noqa: E402
+from vqace.envs.transforms import scale_to_range  # noqa: E402
 from vqace.hand.joints import NUM_JOINTS as H  # noqa: E402
 
 POLICIES = ("hold", "plain_mean", "plain_init", "chunked_init", "chunked_chunks_only")
@@ -49,8 +50,7 @@ def random_policy(spec, gen: torch.Generator, hand_residual: bool = True, nu: in
     low, high = spec.space.low, spec.space.high
 
     def policy(td):
-        z = torch.tanh(torch.randn(low.shape, generator=gen)).to(low.dtype)
-        a = low + (z + 1) / 2 * (high - low)
+        a = scale_to_range(torch.tanh(torch.randn(low.shape, generator=gen)).to(low.dtype), low, high)
         if not hand_residual:
             a[..., :nu] = 0.0
         td.set(K.ACTION, a)
@@ -90,8 +90,9 @@ def episode(recipe, cfg, name: str, tokenizer, seed: int) -> dict[str, float]:
 
 
 def main(argv=None) -> int:
+    recipe = load_recipe()
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--task", default="cube_reorientation", choices=("cube_reorientation", "cube_stacking"))
+    p.add_argument("--task", default="cube_reorientation", choices=recipe.TASKS)
     p.add_argument("--preset", default="quick")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE",
@@ -99,7 +100,6 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     torch.set_num_threads(1)
-    recipe = load_recipe()
     tokenizer = None
     per_seed: dict[str, list[dict[str, float]]] = {name: [] for name in POLICIES}
     for seed in args.seeds:
@@ -111,13 +111,13 @@ def main(argv=None) -> int:
         for name in POLICIES:
             per_seed[name].append(episode(recipe, cfg, name, tokenizer, seed))
     out: dict[str, object] = {"task": args.task, "preset": args.preset, "seeds": args.seeds}
+    metric = recipe.TASK_METRIC[args.task]
     for name, rows in per_seed.items():
         diffs = [r["return"] - h["return"] for r, h in zip(rows, per_seed["hold"])]
         out[f"{name}_return_minus_hold"] = round(statistics.mean(diffs), 2)
         out[f"{name}_return_minus_hold_std"] = round(statistics.pstdev(diffs), 2)
         out[f"{name}_hand_excursion_rad"] = round(statistics.mean(r["hand_excursion"] for r in rows), 4)
         out[f"{name}_dropped"] = round(statistics.mean(r["dropped"] for r in rows), 3)
-        metric = "consecutive_successes" if args.task == "cube_reorientation" else "success_rate"
         out[f"{name}_{metric}"] = round(statistics.mean(r[metric] for r in rows), 3)
     out["hold_return"] = [round(h["return"], 2) for h in per_seed["hold"]]
     print(json.dumps(out))

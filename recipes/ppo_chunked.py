@@ -69,6 +69,8 @@ log = logging.getLogger("ppo_chunked")
 PROG = "ppo_chunked"
 DEFAULTS_FILE = Path(__file__).with_suffix(".yaml")
 TASKS = ("cube_reorientation", "cube_stacking")
+# each task's eval metric, as episode_metrics names it
+TASK_METRIC = {"cube_reorientation": "consecutive_successes", "cube_stacking": "success_rate"}
 LOGGERS = ("csv", "tensorboard", "wandb")
 EVAL_SEED_OFFSET = 10_000  # eval envs draw from a seed no training env uses
 #: config fields a resumed run may change (the rest shape the experiment and must stay)
@@ -473,11 +475,11 @@ def episode_metrics(td, task: str) -> dict[str, float]:
         "episode_length": float((first + 1).float().mean()),
         "dropped": float(nxt[K.TERMINATED][rows, first, 0].float().mean()),
     }
-    count = nxt[K.SUCCESS_COUNT][rows, first, 0].float()
     if task == "cube_reorientation":
-        out["consecutive_successes"] = float(count.mean())
+        value = nxt[K.SUCCESS_COUNT][rows, first, 0].float().mean()
     else:  # the episode stacked at least once (the env's latched flag)
-        out["success_rate"] = float(nxt[K.EPISODE_SUCCESS][rows, first, 0].float().mean())
+        value = nxt[K.EPISODE_SUCCESS][rows, first, 0].float().mean()
+    out[TASK_METRIC[task]] = float(value)
     return out
 
 
@@ -690,7 +692,7 @@ def main(argv=None) -> int:
         return metrics
 
     total_updates = cfg.num_batches * cfg.ppo_epochs * cfg.num_minibatches
-    metric_name = "consecutive_successes" if cfg.task == "cube_reorientation" else "success_rate"
+    metric_name = TASK_METRIC[cfg.task]
     t_start = time.perf_counter()
     bar = tqdm(total=cfg.num_batches * cfg.frames_per_batch, initial=frames, unit="frame", dynamic_ncols=True,
                desc=f"{cfg.task} {'chunked' if cfg.chunks else 'plain'} s{cfg.seed}")
@@ -804,7 +806,7 @@ def plot_runs(runs: list[Path], out: Path | None) -> int:
     if len(tasks) != 1:
         raise InputError(f"--plot: runs of one task at a time, got {sorted(tasks)}")
     task = tasks.pop()
-    metric = "consecutive_successes" if task == "cube_reorientation" else "success_rate"
+    metric = TASK_METRIC[task]
     out = out or Path("docs/img") / f"ppo_{task}.png"
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
     summary = {}

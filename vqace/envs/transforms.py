@@ -31,8 +31,9 @@ Chunked arm (:class:`ChunkedActionTransform`, the paper's section "RL with Actio
     - ``trigger_t = max(x_s + u_s) > 1``. On trigger the chunk becomes the one-token short chunk
       ``tokenizer.decode_short(q_t, argmax(x_s + u_s))`` (that code first, the other tokens code 0, the first
       ``config.short_chunk_steps`` steps; ``q_t`` = the ``hand_qpos`` the policy observed when it chose the action;
-      with ``anchor="target"``, the hand target this step plays instead) and ``x_s`` is redrawn from U(0, 1)^K; otherwise ``x_s <- x_s + u_s`` (no floor: a policy that keeps pushing
-      a code down keeps it down). The new chunk is played from the next step on.
+      with ``anchor="target"``, the hand target this step plays instead) and ``x_s`` is redrawn from U(0, 1)^K;
+      otherwise ``x_s <- x_s + u_s`` (no floor: a policy that keeps pushing a code down keeps it down). The new
+      chunk is played from the next step on.
     - after a reset (also a partial one, TorchRL's ``_reset`` mask) the chunk holds the reset targets (the env's
       ctrl after the reset, every step) and ``x_s`` is drawn from U(0, 1)^K.
 

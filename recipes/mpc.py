@@ -14,7 +14,8 @@ then ``TASK/PLANNER`` sections on top), then the flags.
 Each seed runs one episode of ``--seconds`` on ``make_env(task, seed=seed, emit_state=True)`` through TorchRL's
 ``env.rollout(policy=planner)``, then the same episode with every actuator held at its initial target (``hold``).
 An episode that terminates early (ball dropped) keeps its last step's cost and metric until ``--seconds`` in every
-mean. The last line printed is one JSON object: task, planner, samples, seconds, seeds, mean_cost, hold_cost,
+mean; ``mean_cost_drop_charged`` charges each missed step at least the hold episode's cost at that step instead
+(``drop_charged``). The last line printed is one JSON object: task, planner, samples, seconds, seeds, mean_cost, hold_cost,
 task_metric (ball_rolling: orientation error to the reference, rad; object_picking: pinch point-object distance,
 m), hold_task_metric, success_rate (episodes that did not terminate and succeeded: ball_rolling at the last step,
 object_picking at least one trial won), hold_success_rate,
@@ -150,10 +151,24 @@ def run_episode(env, policy, steps: int, bar, metric=None, frames: list | None =
     return td, values
 
 
+def drop_charged(cost_steps, hold_steps, steps: int) -> float:
+    """Mean cost of an episode over ``steps`` where every step after an early end costs at least what holding still
+    costs at that step: ``max(last step's cost, hold's cost)``. Unlike the padding (the issue's rule), this never
+    scores a drop below the hold episode over the steps it missed (docs/mpc.md, "Dropped episodes")."""
+    cost = np.asarray(cost_steps, dtype=np.float64).reshape(-1)[:steps]
+    hold = padded(hold_steps, steps)
+    if len(cost) == steps:
+        return float(cost.mean())
+    rest = np.maximum(cost[-1], hold[len(cost):])
+    return float(np.concatenate([cost, rest]).mean())
+
+
 def summarise(td, steps: int, metric_values: list[float], rule: str = "final") -> dict:
     nxt = td["next"]
-    cost = padded(nxt[K.COST][0].numpy(), steps)
-    out = {"cost": float(cost.mean()), "steps_run": int(nxt[K.COST].shape[1])}
+    raw = nxt[K.COST][0].reshape(-1).numpy()
+    cost = padded(raw, steps)
+    out = {"cost": float(cost.mean()), "steps_run": int(nxt[K.COST].shape[1]),
+           "cost_steps": [float(f"{c:.7g}") for c in raw]}  # per step (7 digits), for other scorings
     if metric_values:
         out["task_metric"] = float(padded(np.array(metric_values), steps).mean())
     terminated = bool(nxt[K.TERMINATED].any())
@@ -313,6 +328,8 @@ def run_all(args, planner, config, steps, metric, runs, frames, ms, dataset, tot
                 held = HoldPolicy(planner.env.ctrl_columns)
                 td, values = run_episode(env, held, steps, bar, metric)
                 runs["hold"].append(dict(seed=seed, **summarise(td, steps, values, rule)))
+                run = runs["planner"][-1]
+                run["cost_drop_charged"] = drop_charged(run["cost_steps"], runs["hold"][-1]["cost_steps"], steps)
             env.close()
 
 
@@ -324,6 +341,7 @@ def _report(args, config, planner, runs, ms, metric_name, t0) -> None:
     result = {
         "task": args.task, "planner": args.planner, "samples": args.samples, "seconds": args.seconds,
         "seeds": args.seeds, "mean_cost": mean(runs["planner"], "cost"), "hold_cost": mean(runs["hold"], "cost"),
+        "mean_cost_drop_charged": mean(runs["planner"], "cost_drop_charged"),
         "task_metric": mean(runs["planner"], "task_metric"), "hold_task_metric": mean(runs["hold"], "task_metric"),
         "task_metric_name": metric_name,
         "success_rate": mean(runs["planner"], "success"), "hold_success_rate": mean(runs["hold"], "success"),
@@ -332,7 +350,7 @@ def _report(args, config, planner, runs, ms, metric_name, t0) -> None:
         "tokenizer": (config.tokenizer or f"vqace.policies.vqace.{PLANNERS[args.planner][1]}")
         if isinstance(planner, LatentSampling) else None,
         "config": config.to_dict(), "wall_s": round(time.perf_counter() - t0, 1),
-        "per_seed": runs,
+        "per_seed": {k: [{f: v for f, v in r.items() if f != "cost_steps"} for r in rs] for k, rs in runs.items()},
     }
     if result["hold_cost"]:
         result["cost_vs_hold"] = result["mean_cost"] / result["hold_cost"]

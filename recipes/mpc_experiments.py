@@ -271,9 +271,14 @@ def with_hold(rows: list[dict]) -> list[dict]:
     for r in rows:
         h = holds.get((r["task"], r["seed"], r["seconds"]))
         if r["planner"] != HOLD and h is not None:
-            out.append(dict(r, hold_cost=h["cost"], hold_task_metric=h.get("task_metric"),
-                            hold_success=h["success"], hold_terminated=h.get("terminated", False),
-                            ratio=r["cost"] / h["cost"]))
+            row = dict(r, hold_cost=h["cost"], hold_task_metric=h.get("task_metric"),
+                       hold_success=h["success"], hold_terminated=h.get("terminated", False),
+                       ratio=r["cost"] / h["cost"])
+            if "cost_steps" in r and "cost_steps" in h:  # rows from before the per-step costs were kept lack them
+                steps = int(round(r["seconds"] * r.get("config", {}).get("control_hz", 50.0)))
+                row["cost_drop_charged"] = mpc.drop_charged(r["cost_steps"], h["cost_steps"], steps)
+                row["ratio_drop_charged"] = row["cost_drop_charged"] / h["cost"]
+            out.append(row)
     return out
 
 
@@ -302,8 +307,8 @@ FIELDS = ("task", "planner", "samples", "planning_timestep", "compute_penalty", 
 def table(rows: list[dict]) -> str:
     """Markdown: one line per (task, planner, N, planning model, protocol, episode length, setting), mean ± std over
     seeds; ``dropped`` counts the episodes that ended early, the planner's and (in brackets) their hold episodes'."""
-    lines = ["| task | planner | N | dt (s) | R | s | setting | seeds | cost | cost / hold | task_metric "
-             "(hold) | success (hold) | dropped (hold) | planning_ms |", "|" + "---|" * 14]
+    lines = ["| task | planner | N | dt (s) | R | s | setting | seeds | cost | cost / hold | cost / hold, drop "
+             "charged | task_metric (hold) | success (hold) | dropped (hold) | planning_ms |", "|" + "---|" * 15]
     for key, rs in group(with_hold(rows), *FIELDS).items():
         task, planner, n, dt, r, seconds, setting = key
         setting = ",".join(f"{k}={v}" for k, v in setting) or "-"
@@ -311,10 +316,13 @@ def table(rows: list[dict]) -> str:
         htm = [x["hold_task_metric"] for x in rs if x.get("hold_task_metric") is not None]
         metric = f"{np.mean(tm):.3f} ({np.mean(htm):.3f})" if tm and htm else "-"
         success = f"{np.mean([x['success'] for x in rs]):.2f} ({np.mean([x['hold_success'] for x in rs]):.2f})"
+        # the same with every missed step charged at least the hold's cost at that step (mpc.drop_charged)
+        charged = _ms([x["ratio_drop_charged"] for x in rs]) if all("ratio_drop_charged" in x for x in rs) else "-"
         # episodes that ended early (the ball dropped): their last step's cost stands for the rest (docs/mpc.md)
         dropped = f"{sum(bool(x.get('terminated')) for x in rs)} ({sum(bool(x['hold_terminated']) for x in rs)})"
         lines.append(f"| {task} | {planner} | {n} | {dt} | {r} | {seconds:g} | {setting} | {len(rs)} | "
-                     f"{_ms([x['cost'] for x in rs])} | {_ms([x['ratio'] for x in rs])} | {metric} | {success} | "
+                     f"{_ms([x['cost'] for x in rs])} | {_ms([x['ratio'] for x in rs])} | {charged} | {metric} | "
+                     f"{success} | "
                      f"{dropped} | {np.mean([x['planning_ms'] for x in rs]):.0f} |")
     return "\n".join(lines)
 

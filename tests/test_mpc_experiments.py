@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 RECIPES = Path(__file__).resolve().parents[1] / "recipes"
@@ -60,6 +61,9 @@ def test_a_cell_is_the_mpc_recipe_episode_and_a_rerun_resumes(exp, tiny, tmp_pat
     assert spline["cost"] == pytest.approx(ref["mean_cost"], rel=1e-9)
     assert hold["cost"] == pytest.approx(ref["hold_cost"], rel=1e-9)
     assert spline["task_metric"] == pytest.approx(ref["task_metric"], rel=1e-9)
+    (charged,) = [r for r in exp.with_hold([hold, spline]) if r["planner"] == "spline"]
+    assert charged["cost_drop_charged"] == pytest.approx(ref["mean_cost_drop_charged"], rel=1e-9)
+    assert "cost_steps" not in ref["per_seed"]["planner"][0]  # kept in the rows, not in the recipe's JSON line
     # resume: nothing runs again, the file is unchanged
     before = (out / "results.jsonl").read_text()
     assert exp.main(["--experiment", "nsweep", "--seeds", "0", "--output-dir", str(out)] + n4(tiny)) == 0
@@ -121,7 +125,11 @@ def test_plot_writes_the_figures_and_the_table(exp, tiny, tmp_path, capsys):
         rs = [x for x in rows if x["planner"] == "spline" and x["task"] == "ball_rolling"
               and str(x["compute_penalty"]) == cells[4]]
         assert len(rs) == 2
-        assert cells[12] == f"{sum(x['terminated'] for x in rs)} ({sum(x['hold_terminated'] for x in rs)})"
+        assert cells[13] == f"{sum(x['terminated'] for x in rs)} ({sum(x['hold_terminated'] for x in rs)})"
+        # the drop-charged column scores the same rows from their kept per-step costs
+        charged = [x["ratio_drop_charged"] for x in rs]
+        assert cells[10] == f"{np.mean(charged):.3f} ± {np.std(charged, ddof=1):.3f}"
+        assert all(x["cost_drop_charged"] == pytest.approx(x["cost"]) for x in rs if not x["terminated"])
     assert not list(img.glob("*.partial.png"))
 
 
@@ -147,4 +155,17 @@ def test_table_counts_dropped_episodes(exp):
             row("spline", 0, 2.0, True), row("spline", 1, 1.0, True)]
     line = [x for x in exp.table(rows).splitlines() if x.startswith("| ball_rolling | spline")][0]
     cells = [c.strip() for c in line.strip("|").split("|")]
-    assert cells[9] == "0.375 ± 0.177" and cells[12] == "2 (1)"
+    assert cells[9] == "0.375 ± 0.177" and cells[13] == "2 (1)"
+    assert cells[10] == "-"  # rows without per-step costs (from before they were kept) have no drop-charged score
+
+
+def test_drop_charged_charges_missed_steps_at_least_the_hold_cost(exp):
+    mpc = exp.mpc
+    hold = [1.0, 2.0, 3.0, 4.0]
+    # no early end: the plain mean, whatever the hold did
+    assert mpc.drop_charged([0.5, 0.5, 0.5, 0.5], hold, 4) == pytest.approx(0.5)
+    # ended after 2 steps at cost 0.5: the missed steps cost max(0.5, hold) = 3, 4; the padding would say 0.5
+    assert mpc.drop_charged([0.5, 0.5], hold, 4) == pytest.approx((0.5 + 0.5 + 3.0 + 4.0) / 4)
+    assert mpc.padded([0.5, 0.5], 4).mean() == pytest.approx(0.5)
+    # a last cost above the hold's stands, as in the padding
+    assert mpc.drop_charged([0.5, 9.0], hold, 4) == pytest.approx((0.5 + 9.0 + 9.0 + 9.0) / 4)

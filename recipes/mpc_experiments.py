@@ -359,6 +359,10 @@ def plot_nsweep(rows: list[dict], path: Path, planning_timestep: float, seconds:
             count = f"{min(seeds)}" if min(seeds) == max(seeds) else f"{min(seeds)}-{max(seeds)}"
             line, = ax.plot(n[order], mean, "o-", label=f"{planner[0]} ({count} seeds)")
             ax.fill_between(n[order], mean - std, mean + std, color=line.get_color(), alpha=0.2)
+            if any(x.get("terminated") for x in rs) and all("ratio_drop_charged" in x for x in rs):
+                charged = [np.mean([x["ratio_drop_charged"] for x in by_n[k]]) for k in by_n]
+                ax.plot(n[order], np.array(charged)[order], "x--", color=line.get_color(),
+                        label=f"{planner[0]}, drops charged the hold cost")
         seconds = sorted({r["seconds"] for r in rows if r["task"] == task})
         ax.axhline(1.0, color="0.5", lw=0.8, ls="--")
         ax.set(xscale="log", xlabel="samples per iteration N", ylabel="cost / hold cost",

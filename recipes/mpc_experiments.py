@@ -1,6 +1,6 @@
 """The paper's sampling-MPC experiments (issue 10, part 4) as cells that resume, shard and plot.
 
-    python recipes/mpc_experiments.py --experiment nsweep --quick --output-dir outputs/mpc/quick --plot
+    python recipes/mpc_experiments.py --experiment nsweep --quick --jobs 2 --output-dir outputs/mpc/quick --plot
     python recipes/mpc_experiments.py --experiment nsweep --shard 0/4 --output-dir outputs/mpc/full   # 4 processes
     python recipes/mpc_experiments.py --experiment penalty --output-dir outputs/mpc/full
     python recipes/mpc_experiments.py --experiment tune --task ball_rolling --planners spline --output-dir outputs/mpc/tune
@@ -21,7 +21,8 @@ Episodes: 5 s ball rolling, 10 s object picking; the planning model steps at 10 
 3 seeds, 2-s episodes. Each cell runs through ``recipes/mpc.py``'s machinery (its planner settings from
 ``recipes/mpc.yaml``, planners, hold baseline and metrics) and appends one JSON line to ``DIR/results.jsonl`` when
 it finishes; cells already there are skipped (resume). ``--shard i/n`` runs every n-th cell from the i-th (0-based),
-so n processes (or cluster jobs) on the same folder split the work. ``--plot`` reads ``DIR/results.jsonl`` and writes
+so n processes (or cluster jobs) on the same folder split the work; ``--jobs J`` starts J such processes itself and
+waits for them. ``--plot`` reads ``DIR/results.jsonl`` and writes
 ``mpc_nsweep.png`` (cost / hold cost vs N, mean and std over seeds, one panel per task) and ``mpc_penalty.png``
 (cost and success rate per planner) under ``--plot-dir`` (default docs/img), and prints markdown tables. The last
 line printed is one JSON object.
@@ -423,6 +424,8 @@ def parse_args(argv):
                    help=f"planning model's physics step (s), default {PLANNING_TIMESTEP}")
     p.add_argument("--compute-penalty", type=float, default=PENALTY_R, help="R of the penalty experiment")
     p.add_argument("--shard", help="i/n: run every n-th cell from the i-th")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="run the cells as this many --shard processes at once (default 1; e.g. the number of cores)")
     p.add_argument("--config", type=Path, default=mpc.DEFAULTS_FILE, help="planner settings (recipes/mpc.yaml)")
     p.add_argument("--nthread", type=int, default=1, help="rollout threads per planner (default 1)")
     p.add_argument("--plot", action="store_true", help="write the figures and print the tables")
@@ -431,11 +434,48 @@ def parse_args(argv):
     args = p.parse_args(argv)
     if args.experiment is None and not args.plot:
         p.error("give --experiment, --plot or both")
+    if args.jobs < 1 or (args.jobs > 1 and args.shard):
+        p.error("--jobs: expected a whole number >= 1, and not together with --shard")
     return args
+
+
+def child_argv(argv: list[str], i: int, n: int) -> list[str]:
+    """The command line of job ``i`` of ``n``: ``argv`` without ``--jobs`` and ``--plot``, plus ``--shard i/n``."""
+    out, skip = [], False
+    for a in argv:
+        if skip:
+            skip = False
+        elif a == "--jobs":
+            skip = True
+        elif not (a.startswith("--jobs=") or a == "--plot"):
+            out.append(a)
+    return out + ["--shard", f"{i}/{n}"]
+
+
+def run_jobs(argv: list[str], n: int) -> dict:
+    """Run the experiment as ``n`` shard processes of this script on one folder; their rows land in the same file
+    (each append is one flushed line). Returns the summed counts; raises if a job failed (its error is above)."""
+    import subprocess
+
+    procs = [subprocess.Popen([sys.executable, str(Path(__file__).resolve()), *child_argv(argv, i, n)],
+                              stdout=subprocess.PIPE, text=True) for i in range(n)]
+    totals, failed = {"cells": 0, "ran": 0, "skipped": 0}, []
+    for i, proc in enumerate(procs):
+        stdout, _ = proc.communicate()
+        if proc.returncode != 0:
+            failed.append((i, proc.returncode))
+            continue
+        last = json.loads(stdout.strip().splitlines()[-1])
+        for k in totals:
+            totals[k] += last[k]
+    if failed:
+        raise InputError(f"--jobs: job(s) {', '.join(f'{i}/{n} (exit {rc})' for i, rc in failed)} failed")
+    return totals
 
 
 @main_wrapper(PROG)
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = parse_args(argv)
     torch.set_num_threads(1)
     t0 = time.perf_counter()
@@ -448,6 +488,9 @@ def main(argv=None) -> int:
             for cell in cells:
                 print(cell.key)
             summary.update(cells=len(cells))
+        elif args.jobs > 1:
+            args.output_dir.mkdir(parents=True, exist_ok=True)
+            summary.update(run_jobs(argv, args.jobs), jobs=args.jobs)
         else:
             args.output_dir.mkdir(parents=True, exist_ok=True)
             summary.update(run_cells(cells, args, out))

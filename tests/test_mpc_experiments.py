@@ -169,3 +169,27 @@ def test_drop_charged_charges_missed_steps_at_least_the_hold_cost(exp):
     assert mpc.padded([0.5, 0.5], 4).mean() == pytest.approx(0.5)
     # a last cost above the hold's stands, as in the padding
     assert mpc.drop_charged([0.5, 9.0], hold, 4) == pytest.approx((0.5 + 9.0 + 9.0 + 9.0) / 4)
+
+
+def test_jobs_run_the_shards_in_processes_and_give_the_single_process_rows(exp, tiny, tmp_path, capsys):
+    one, two = tmp_path / "one", tmp_path / "two"
+    argv = ["--experiment", "nsweep", "--seeds", "0", "1"] + n4(tiny)
+    assert exp.main(argv + ["--output-dir", str(one)]) == 0
+    capsys.readouterr()
+    assert exp.main(argv + ["--output-dir", str(two), "--jobs", "2", "--plot", "--plot-dir", str(tmp_path)]) == 0
+    summary = last_json(capsys)
+    assert summary["jobs"] == 2 and summary["ran"] == 4 and summary["skipped"] == 0 and summary["rows"] == 4
+    a = {r["key"]: r for r in rows(one)}
+    b = {r["key"]: r for r in rows(two)}
+    assert a.keys() == b.keys()
+    assert all(a[k]["cost"] == b[k]["cost"] and a[k]["cost_steps"] == b[k]["cost_steps"] for k in a)
+    # a rerun resumes: nothing left to run
+    assert exp.main(argv + ["--output-dir", str(two), "--jobs", "2"]) == 0
+    assert last_json(capsys)["ran"] == 0
+
+
+def test_jobs_child_command_line(exp):
+    argv = ["--experiment", "nsweep", "--jobs", "2", "--plot", "--quick", "--jobs=3", "--output-dir", "d"]
+    assert exp.child_argv(argv, 1, 2) == ["--experiment", "nsweep", "--quick", "--output-dir", "d", "--shard", "1/2"]
+    with pytest.raises(SystemExit):
+        exp.parse_args(["--experiment", "nsweep", "--output-dir", "d", "--jobs", "2", "--shard", "0/2"])

@@ -10,7 +10,8 @@
 The recipe reads top to bottom as TorchRL's PPO examples (``sota-implementations/ppo``): the env (the task from
 :func:`vqace.envs.make_env`, then :class:`~vqace.envs.transforms.ChunkedActionTransform` over a VQ-ACE tokenizer, or
 :class:`~vqace.envs.transforms.PlainActionTransform` with ``--no-chunks``, then ``CatTensors`` of the actor's
-inputs, ``VecNormV2`` + ``ClipTransform`` on them, ``RewardSum`` and ``StepCounter``), the models (a
+inputs, ``StableVecNorm`` (TorchRL's ``VecNormV2``, its variance kept >= 0) + ``ClipTransform`` on them,
+``RewardSum`` and ``StepCounter``), the models (a
 ``ProbabilisticActor`` with a ``TanhNormal`` over the action spec's bounds and a ``ValueOperator``), the collector
 (``torchrl.collectors.Collector``; ``MultiSyncCollector`` with ``--collector-workers W > 1``), the loss
 (``ClipPPOLoss`` on ``GAE`` advantages), the optimiser (Adam, lr annealed to 0), the logger (TorchRL's
@@ -312,10 +313,10 @@ def actor_input_keys(chunks: bool) -> list[str]:
 
 def make_env(cfg: PPOConfig, num_envs: int, seed: int, tokenizer=None):
     """The task as the learner sees it: the arm's action transform, the actor's inputs normalised, counters."""
-    from torchrl.envs import CatTensors, ClipTransform, RewardSum, StepCounter, TransformedEnv, VecNormV2
+    from torchrl.envs import CatTensors, ClipTransform, RewardSum, StepCounter, TransformedEnv
 
     from vqace.envs import make_env as make_task
-    from vqace.envs.transforms import ChunkedActionTransform, PlainActionTransform
+    from vqace.envs.transforms import ChunkedActionTransform, PlainActionTransform, StableVecNorm
 
     base = make_task(cfg.task, num_envs=num_envs, seed=seed, nthread=cfg.nthread,
                      max_episode_steps=cfg.max_episode_steps, **cfg.env_kwargs)
@@ -330,7 +331,9 @@ def make_env(cfg: PPOConfig, num_envs: int, seed: int, tokenizer=None):
         env.append_transform(PlainActionTransform(moving_average=cfg.moving_average))
     env.append_transform(CatTensors(in_keys=actor_input_keys(cfg.chunks), out_key=K.POLICY_OBSERVATION,
                                     del_keys=False))
-    env.append_transform(VecNormV2(in_keys=[K.POLICY_OBSERVATION], decay=0.99999, eps=1e-2, reduce_batch_dims=True))
+    # VecNormV2 whose variance cannot round below 0 (TorchRL's can, after ~1M frames: a NaN in every env)
+    env.append_transform(StableVecNorm(in_keys=[K.POLICY_OBSERVATION], decay=0.99999, eps=1e-2,
+                                       reduce_batch_dims=True))
     env.append_transform(ClipTransform(in_keys=[K.POLICY_OBSERVATION], low=-10.0, high=10.0))
     env.append_transform(RewardSum())
     env.append_transform(StepCounter())
@@ -679,7 +682,7 @@ def main(argv=None) -> int:
             return vecnorm_of(env).state_dict()
         # worker 0's statistics (each worker normalises its own envs), from its TransformedEnv's transform stack
         worker = collector.state_dict()["worker0"]["env_state_dict"]
-        prefix = f"transforms.{_transform_names(cfg).index('VecNormV2')}."
+        prefix = f"transforms.{_transform_names(cfg).index('StableVecNorm')}."
         return {k[len(prefix):]: v for k, v in worker.items() if k.startswith(prefix)}
 
     def run_eval() -> dict:
@@ -770,7 +773,7 @@ def main(argv=None) -> int:
 def _transform_names(cfg: PPOConfig) -> list[str]:
     """The class names of :func:`make_env`'s transforms, in order (to find one in a worker's state_dict)."""
     first = "ChunkedActionTransform" if cfg.chunks else "PlainActionTransform"
-    return [first, "CatTensors", "VecNormV2", "ClipTransform", "RewardSum", "StepCounter"]
+    return [first, "CatTensors", "StableVecNorm", "ClipTransform", "RewardSum", "StepCounter"]
 
 
 # ====================================================================================================== plot

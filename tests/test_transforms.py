@@ -394,3 +394,28 @@ def test_collector_single_process_with_actor_observation(tokenizer):
     assert data["next", K.CHUNK_TRIGGER].any()
     k = tokenizer.config.codebook_size
     assert data["policy_obs"].shape[-1] == env.base_env.obs_dim + H + k
+
+
+def test_stable_vecnorm_keeps_a_near_constant_input_finite():
+    """TorchRL's VecNormV2 takes sqrt(E[x^2] - E[x]^2) before clamping: once float32 rounding puts E[x^2] below
+    E[x]^2 (a near-constant input after ~1M frames), every normalised value of that input is NaN. StableVecNorm gives
+    it the eps scale instead, and is VecNormV2 bit for bit where the variance is positive."""
+    from tensordict import TensorDict
+    from torchrl.envs import VecNormV2
+
+    from vqace.envs.transforms import StableVecNorm
+
+    x = torch.tensor([[0.4249, 1.3], [0.4249, 0.2]])
+    data = TensorDict({"obs": x}, [2])
+    loc = TensorDict({"obs": torch.tensor([0.4249, 0.5])}, [])
+    # dim 0: E[x^2] rounded just below E[x]^2 (the state of the stacking run that died); dim 1: variance 0.25
+    var = TensorDict({"obs": torch.tensor([0.4249 ** 2 * (1 - 1e-6), 0.5])}, [])
+    count = TensorDict({"obs": torch.tensor(1_031_360)}, [])
+    kwargs = dict(in_keys=["obs"], decay=0.99999, eps=1e-2)
+    plain = VecNormV2(**kwargs)._norm(data.clone(), loc, var, count)["obs"]
+    stable = StableVecNorm(**kwargs)._norm(data.clone(), loc, var, count)["obs"]
+    assert torch.isnan(plain[:, 0]).all()  # the failure this guards against
+    assert torch.isfinite(stable).all()
+    bc = 1 - np.exp(1_031_360 * np.log(0.99999))
+    assert stable[:, 0] == pytest.approx(((x[:, 0] - 0.4249 / bc) / 1e-2).tolist(), rel=1e-4)  # the eps scale
+    assert torch.equal(stable[:, 1], plain[:, 1])  # a positive variance: VecNormV2's output exactly

@@ -72,7 +72,7 @@ import logging
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import Binary, Bounded, Composite, TensorSpec, Unbounded
-from torchrl.envs.transforms import Transform
+from torchrl.envs.transforms import Transform, VecNormV2
 
 from vqace import keys as K
 from vqace.envs.base import HandEnv
@@ -87,6 +87,24 @@ ANCHORS = ("qpos", "target")  # what a chunk decode is conditioned on (ChunkedAc
 def scale_to_range(action: torch.Tensor, low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
     """``[-1, 1] -> [low, high]`` per entry (IsaacGym's ``scale``): ``low + (action + 1) / 2 * (high - low)``."""
     return low + 0.5 * (action + 1.0) * (high - low)
+
+
+class StableVecNorm(VecNormV2):
+    """TorchRL's ``VecNormV2`` with a variance that cannot go negative.
+
+    ``VecNormV2`` keeps running ``loc`` = E[x] and ``var`` = E[x^2] in float32. When it normalises, it takes
+    ``sqrt(E[x^2] - E[x]^2)`` and only then clamps at ``eps``. For an input that hardly varies (here a cube
+    coordinate at rest, with E[x^2] - E[x]^2 about 1e-6 against E[x^2] about 0.18), rounding in the running
+    averages can push the difference below 0 after about 1M frames. Then ``sqrt`` is NaN, the clamp keeps the NaN,
+    and every env's normalised observation and action turns NaN at once. A chunked cube-stacking run died this way
+    at 923,648 frames (docs/rl.md). This class clamps ``E[x^2]`` at ``E[x]^2`` first, so such an input gets the
+    ``eps`` scale. When the difference is positive, the output is bit for bit ``VecNormV2``'s, so runs and
+    checkpoints are unchanged.
+    """
+
+    def _norm(self, data, loc, var, count):
+        var = var.apply(lambda v, m: torch.maximum(v, m * m), loc)  # E[x^2] >= E[x]^2
+        return super()._norm(data, loc, var, count)
 
 
 class _HandActionTransform(Transform):

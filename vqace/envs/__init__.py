@@ -3,7 +3,7 @@
 # (vqace/__init__.py loads triton, where installed, before MuJoCo can load libOSMesa: see the note there.)
 from vqace.envs.base import HandEnv, Physics, ResetSample  # noqa: E402
 from vqace.envs.registry import TASKS, available_tasks, make_env  # noqa: E402
-from vqace.envs.transforms import ChunkedActionTransform, PlainActionTransform  # noqa: E402
+from vqace.envs.transforms import ChunkedActionTransform, PlainActionTransform, StableVecNorm  # noqa: E402
 
-__all__ = ["ChunkedActionTransform", "HandEnv", "Physics", "PlainActionTransform", "ResetSample", "TASKS",
-           "available_tasks", "make_env"]
+__all__ = ["ChunkedActionTransform", "HandEnv", "Physics", "PlainActionTransform", "ResetSample", "StableVecNorm",
+           "TASKS", "available_tasks", "make_env"]

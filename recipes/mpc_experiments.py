@@ -323,8 +323,7 @@ def table(rows: list[dict]) -> str:
         dropped = f"{sum(bool(x.get('terminated')) for x in rs)} ({sum(bool(x['hold_terminated']) for x in rs)})"
         lines.append(f"| {task} | {planner} | {n} | {dt} | {r} | {seconds:g} | {setting} | {len(rs)} | "
                      f"{_ms([x['cost'] for x in rs])} | {_ms([x['ratio'] for x in rs])} | {charged} | {metric} | "
-                     f"{success} | "
-                     f"{dropped} | {np.mean([x['planning_ms'] for x in rs]):.0f} |")
+                     f"{success} | {dropped} | {np.mean([x['planning_ms'] for x in rs]):.0f} |")
     return "\n".join(lines)
 
 

@@ -419,3 +419,12 @@ def test_stable_vecnorm_keeps_a_near_constant_input_finite():
     bc = 1 - np.exp(1_031_360 * np.log(0.99999))
     assert stable[:, 0] == pytest.approx(((x[:, 0] - 0.4249 / bc) / 1e-2).tolist(), rel=1e-4)  # the eps scale
     assert torch.equal(stable[:, 1], plain[:, 1])  # a positive variance: VecNormV2's output exactly
+    # the same through the public scale (what denorm and to_observation_norm read), from the stateful statistics
+    scales = {}
+    for cls in (VecNormV2, StableVecNorm):
+        vn = cls(**kwargs)
+        vn._loc, vn._var, vn._count = loc.clone(), var.clone(), count.clone()
+        scales[cls] = vn.scale["obs"]
+        assert torch.equal(vn._var["obs"], var["obs"])  # reading the scale leaves the live statistics alone
+    assert torch.isnan(scales[VecNormV2][0]) and scales[StableVecNorm][0] == pytest.approx(1e-2)
+    assert torch.equal(scales[StableVecNorm][1], scales[VecNormV2][1])

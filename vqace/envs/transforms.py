@@ -93,18 +93,32 @@ class StableVecNorm(VecNormV2):
     """TorchRL's ``VecNormV2`` with a variance that cannot go negative.
 
     ``VecNormV2`` keeps running ``loc`` = E[x] and ``var`` = E[x^2] in float32. When it normalises, it takes
-    ``sqrt(E[x^2] - E[x]^2)`` and only then clamps at ``eps``. For an input that hardly varies (here a cube
-    coordinate at rest, with E[x^2] - E[x]^2 about 1e-6 against E[x^2] about 0.18), rounding in the running
+    ``sqrt(E[x^2] - E[x]^2)`` and only then clamps at ``eps``. For an input that hardly varies (entry 53 of a
+    stacking run's observation: E[x^2] - E[x]^2 about 1e-6 against E[x^2] about 0.18), rounding in the running
     averages can push the difference below 0 after about 1M frames. Then ``sqrt`` is NaN, the clamp keeps the NaN,
     and every env's normalised observation and action turns NaN at once. A chunked cube-stacking run died this way
     at 923,648 frames (docs/rl.md). This class clamps ``E[x^2]`` at ``E[x]^2`` first, so such an input gets the
-    ``eps`` scale. When the difference is positive, the output is bit for bit ``VecNormV2``'s, so runs and
-    checkpoints are unchanged.
+    ``eps`` scale: in the normalisation itself and in what reads the scale (``scale``, ``denorm``,
+    ``to_observation_norm``). When the difference is positive, the output is bit for bit ``VecNormV2``'s, so runs
+    and checkpoints are unchanged.
     """
 
+    @staticmethod
+    def _clamped(var, loc):
+        return var.apply(lambda v, m: torch.maximum(v, m * m), loc)  # E[x^2] >= E[x]^2
+
     def _norm(self, data, loc, var, count):
-        var = var.apply(lambda v, m: torch.maximum(v, m * m), loc)  # E[x^2] >= E[x]^2
-        return super()._norm(data, loc, var, count)
+        return super()._norm(data, loc, self._clamped(var, loc), count)
+
+    def _get_loc_scale(self, loc_only: bool = False) -> tuple:
+        if loc_only or not self.stateful:
+            return super()._get_loc_scale(loc_only)
+        live = self._var
+        self._var = self._clamped(live, self._loc)  # what VecNormV2 reads, for this call only
+        try:
+            return super()._get_loc_scale()
+        finally:
+            self._var = live
 
 
 class _HandActionTransform(Transform):

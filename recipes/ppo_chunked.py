@@ -62,8 +62,9 @@ from vqace.envs.transforms import ANCHORS
 from vqace.errors import InputError, MissingDependencyError, reject_unknown_fields
 
 # VecNormV2 over a batched env works (tests/test_ppo_recipe.py checks the statistics and the resume); TorchRL 0.15
-# warns at every call that batched containers are "experimental", which would bury the progress bar.
-warnings.filterwarnings("ignore", message="Support of VecNormV2 for containers with non-empty batch-size")
+# warns at every call that batched containers are "experimental", which would bury the progress bar. The warning
+# names the class (ours is StableVecNorm, a VecNormV2).
+warnings.filterwarnings("ignore", message=r"Support of \w*VecNorm\w* for containers with non-empty batch-size")
 
 log = logging.getLogger("ppo_chunked")
 
@@ -483,6 +484,9 @@ def episode_metrics(td, task: str) -> dict[str, float]:
     else:  # the episode stacked at least once (the env's latched flag)
         value = nxt[K.EPISODE_SUCCESS][rows, first, 0].float().mean()
     out[TASK_METRIC[task]] = float(value)
+    if K.CHUNK_TRIGGER in nxt.keys():
+        # the chunked arm: how often its policy starts a chunk, over the steps of the first episodes
+        out["chunk_triggers_per_step"] = float((nxt[K.CHUNK_TRIGGER][..., 0] & mask).sum() / mask.sum())
     return out
 
 
@@ -506,9 +510,11 @@ def hold_baseline(cfg: PPOConfig) -> dict[str, float]:
 _NO_VIDEO: list[str] = []  # set once rendering failed in this process (a second GL attempt can abort it)
 
 
-def evaluate(cfg: PPOConfig, actor, train_vecnorm_state: dict, tokenizer, video: Path | None) -> dict[str, float]:
-    """One episode in each of ``eval_envs`` fresh envs (fixed seed) with the deterministic actor; the training
-    envs' normalisation statistics, frozen."""
+def evaluate(cfg: PPOConfig, actor, train_vecnorm_state: dict, tokenizer, video: Path | None,
+             exploration: str = "deterministic") -> dict[str, float]:
+    """One episode in each of ``eval_envs`` fresh envs (fixed seed) with the deterministic actor (``exploration=
+    "random"``: actions sampled from the policy, as in training); the training envs' normalisation statistics,
+    frozen."""
     import mujoco
     from torchrl.envs import ExplorationType, set_exploration_type
 
@@ -524,7 +530,7 @@ def evaluate(cfg: PPOConfig, actor, train_vecnorm_state: dict, tokenizer, video:
             if frames is not None:
                 frames.append(e.base_env.render(0))
 
-        with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        with torch.no_grad(), set_exploration_type(ExplorationType[exploration.upper()]):
             td = env.reset()
             if frames is not None:
                 try:

@@ -217,3 +217,19 @@ def test_episode_metrics_score_each_envs_first_episode(recipe):
     assert m["consecutive_successes"] == pytest.approx((2 + 1 + 3) / 3)
     assert m["dropped"] == pytest.approx(1 / 3)
     assert recipe.episode_metrics(td, "cube_stacking")["success_rate"] == pytest.approx(1.0)
+    assert "chunk_triggers_per_step" not in m  # the plain arm's envs have no trigger
+    trigger = torch.zeros(n, t, 1, dtype=torch.bool)
+    trigger[0, 0] = trigger[0, 3] = trigger[2, 2] = True  # env 0's step 3 is in its second episode: not counted
+    nxt[K.CHUNK_TRIGGER] = trigger
+    m = recipe.episode_metrics(td, "cube_reorientation")
+    assert m["chunk_triggers_per_step"] == pytest.approx(2 / (2 + 5 + 5))
+
+
+def test_a_run_prints_no_warnings(tmp_path):
+    """TorchRL warns at every VecNorm call on batched envs; the recipe silences that one warning (its message
+    names our subclass, StableVecNorm): a run's stderr holds the progress bar and nothing else."""
+    env = dict(os.environ, OMP_NUM_THREADS="1", HF_HUB_OFFLINE="1")
+    cmd = [sys.executable, str(RECIPE), *TINY, "--output-dir", str(tmp_path / "run")]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600, cwd=REPO)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "Warning" not in proc.stderr and "warn" not in proc.stderr, proc.stderr[-2000:]

@@ -102,6 +102,7 @@ class PPOConfig:
         u_max: the chunked arm's chunk-selection action range.
         chunk_anchor: what the chunked arm's decodes are conditioned on: ``qpos`` (the paper's ``q_t``, the observed
             hand pose) or ``target`` (the hand target being played); see :class:`ChunkedActionTransform`.
+        min_chunk_steps: the steps a chunk plays before a trigger may replace it (0: the paper, at any step).
         moving_average: the plain mapping's moving average (1.0: the targets directly).
         hidden: hidden layer sizes of the actor and of the critic (two separate MLPs, ELU).
         init_std: the actor's state-independent pre-tanh std at initialisation.
@@ -130,6 +131,7 @@ class PPOConfig:
     delta_max: float = 0.1
     u_max: float = 0.25
     chunk_anchor: str = "qpos"
+    min_chunk_steps: int = 0
     moving_average: float = 1.0
     hidden: list[int] = field(default_factory=lambda: [256, 256])
     init_std: float = 1.0
@@ -169,7 +171,7 @@ class PPOConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 fail(name, f"expected an integer >= 1, got {value!r}")
-        for name in ("eval_every", "checkpoint_every", "seed"):
+        for name in ("eval_every", "checkpoint_every", "seed", "min_chunk_steps"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 0:
                 fail(name, f"expected an integer >= 0, got {value!r}")
@@ -327,7 +329,7 @@ def make_env(cfg: PPOConfig, num_envs: int, seed: int, tokenizer=None):
             tokenizer = load_tokenizer(cfg)
         env.append_transform(ChunkedActionTransform(tokenizer, delta_max=cfg.delta_max, u_max=cfg.u_max,
                                                     moving_average=cfg.moving_average, seed=seed,
-                                                    anchor=cfg.chunk_anchor))
+                                                    anchor=cfg.chunk_anchor, min_chunk_steps=cfg.min_chunk_steps))
     else:
         env.append_transform(PlainActionTransform(moving_average=cfg.moving_average))
     env.append_transform(CatTensors(in_keys=actor_input_keys(cfg.chunks), out_key=K.POLICY_OBSERVATION,

@@ -25,6 +25,7 @@ init_std: 1.0              # the policy's pre-tanh std at initialisation
 delta_max: 0.1             # chunked arm: hand residual range (rad), ChunkedActionTransform's default
 u_max: 0.25                # chunked arm: chunk-selection range, ChunkedActionTransform's default (see its docstring)
 chunk_anchor: qpos         # chunked arm: decode from the observed hand pose (the paper), or `target` (the played target)
+min_chunk_steps: 0         # chunked arm: steps a chunk plays before a trigger may replace it (0: the paper, any step)
 eval_every: 200000         # frames between evaluations (0: only at the end)
 eval_envs: 8
 checkpoint_every: 20       # batches between checkpoints (0: only at the end)

@@ -108,6 +108,8 @@ def test_resume_can_extend_but_not_reshape_a_run(recipe, tmp_path, capsys):
     (["--preset", "huge"], ["--preset", "huge"]),
     (["--set", "nonsense"], ["FIELD=VALUE"]),
     (["--collector-workers", "3"], ["collector_workers"]),
+    (["--set", "min_chunk_steps=50"], ["min_chunk_steps", "10 steps"]),
+    (["--set", "min_chunk_steps=-1"], ["min_chunk_steps", ">= 0"]),
     (["--logger", "tensorboard"], ["tensorboard is not installed"]),
 ])
 def test_bad_input_is_one_line(recipe, tmp_path, capsys, argv, words):

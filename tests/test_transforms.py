@@ -96,8 +96,10 @@ def test_float64_env(tokenizer):
 class _Reference:
     """The paper's chunk-selection dynamics, one env at a time, written out plainly."""
 
-    def __init__(self, tokenizer, low, high, delta_max, u_max, seed, moving_average=1.0, anchor="qpos"):
+    def __init__(self, tokenizer, low, high, delta_max, u_max, seed, moving_average=1.0, anchor="qpos",
+                 min_chunk_steps=0):
         self.tok, self.low, self.high, self.anchor = tokenizer, low, high, anchor
+        self.min_chunk_steps = min_chunk_steps
         self.delta_max, self.u_max, self.ma = delta_max, u_max, moving_average
         self.k, self.steps = tokenizer.config.codebook_size, tokenizer.config.short_chunk_steps
         self.gen = torch.Generator().manual_seed(seed)
@@ -129,7 +131,8 @@ class _Reference:
         e["u_prev"] = u.clone()
         u_s = action[nu:].clamp(-self.u_max, self.u_max)
         s = e["x"] + u_s
-        if float(s.max()) > 1.0:
+        played = e["pos"] + 1  # steps of the chunk played, this one included
+        if float(s.max()) > 1.0 and played >= self.min_chunk_steps:
             code = int(torch.argmax(s))
             q = e["q"] if self.anchor == "qpos" else u[:H]  # the observed pose, or the target played now
             chunk = self.tok.decode_short(q[None], torch.tensor([code]))[0]
@@ -149,9 +152,11 @@ class _Reference:
         return e["chunk"][e["pos"]], e["x"], e["trigger"]
 
 
-@pytest.mark.parametrize("task,ma,anchor", [("cube_reorientation", 1.0, "qpos"), ("cube_stacking", 0.5, "qpos"),
-                                            ("cube_reorientation", 1.0, "target")])
-def test_chunked_against_per_env_reference(task, ma, anchor, tokenizer, monkeypatch):
+@pytest.mark.parametrize("task,ma,anchor,min_steps", [("cube_reorientation", 1.0, "qpos", 0),
+                                                      ("cube_stacking", 0.5, "qpos", 0),
+                                                      ("cube_reorientation", 1.0, "target", 0),
+                                                      ("cube_reorientation", 1.0, "qpos", 10)])
+def test_chunked_against_per_env_reference(task, ma, anchor, min_steps, tokenizer, monkeypatch):
     n, seed, steps = 5, 7, 100
     calls = []
     decode = tokenizer.decode_short
@@ -161,11 +166,12 @@ def test_chunked_against_per_env_reference(task, ma, anchor, tokenizer, monkeypa
         return decode(q, index, *args, **kwargs)
 
     transform = ChunkedActionTransform(tokenizer, delta_max=0.15, u_max=0.3, moving_average=ma, seed=seed,
-                                       anchor=anchor)
+                                       anchor=anchor, min_chunk_steps=min_steps)
     env = _env(task, transform, num_envs=n, seed=1)
     base = env.base_env
     low, high = torch.as_tensor(base.ctrl_low).float(), torch.as_tensor(base.ctrl_high).float()
-    ref = _Reference(tokenizer, low, high, 0.15, 0.3, seed, moving_average=ma, anchor=anchor)
+    ref = _Reference(tokenizer, low, high, 0.15, 0.3, seed, moving_average=ma, anchor=anchor,
+                     min_chunk_steps=min_steps)
     monkeypatch.setattr(tokenizer, "decode_short", counting)  # the reference decodes before the transform sees it
 
     def check(td, where):
@@ -183,6 +189,7 @@ def test_chunked_against_per_env_reference(task, ma, anchor, tokenizer, monkeypa
     gen = torch.Generator().manual_seed(3)
     spec = env.action_spec.space
     triggers = 0
+    last = {}  # env -> the step of its last trigger, forgotten at a reset
     for t in range(steps):
         action = _random_actions(gen, n, spec.low[0], spec.high[0])
         td[K.ACTION] = action
@@ -196,6 +203,10 @@ def test_chunked_against_per_env_reference(task, ma, anchor, tokenizer, monkeypa
         check(stepped, f"step {t}")
         fired = int(td["next", K.CHUNK_TRIGGER].sum())
         triggers += fired
+        for i in td["next", K.CHUNK_TRIGGER].reshape(n).nonzero().flatten().tolist():
+            if min_steps and i in last:  # a chunk plays min_steps steps before the next replaces it
+                assert t - last[i] >= min_steps, f"step {t}: env {i} triggered {t - last[i]} steps after the last"
+            last[i] = t
         # only the envs that triggered are decoded, all in one call
         assert calls[n_ref_calls:] == ([fired] if fired else []), f"step {t}: decode calls"
         assert ref_calls == fired
@@ -206,6 +217,7 @@ def test_chunked_against_per_env_reference(task, ma, anchor, tokenizer, monkeypa
             ctrl = torch.as_tensor(base.ctrl).float()
             for i in np.flatnonzero(mask.numpy()):
                 ref.reset(int(i), ctrl[i], td[K.HAND_QPOS][i])
+                last.pop(int(i), None)
             check(td, f"reset after step {t}")
         else:
             td = stepped

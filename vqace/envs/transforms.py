@@ -272,6 +272,11 @@ class ChunkedActionTransform(_HandActionTransform):
             Under contact the fingers sit short of their targets, so a ``qpos`` decode starts the new chunk at
             the measured pose and drops the offset that was pressing on the object; ``"target"`` keeps it. The
             tokenizer was trained on glove frames, where ``q_t`` is the commanded pose, not a measured one.
+        min_chunk_steps: the steps a chunk plays before a trigger may replace it (0 or 1: the paper's equations,
+            a trigger at any step; ``short_chunk_steps``: every chunk plays to its end). A suppressed trigger is a
+            step without one (``x_s <- x_s + u_s``), so it fires at the first step allowed. Not in the paper: an
+            ablation for policies that re-trigger every few steps, which plays only the first steps of each
+            chunk (docs/rl.md).
 
     The paper gives no values for ``delta_max`` and ``u_max``. The defaults: ``delta_max = 0.1`` rad (about a
     tenth of a finger joint's range); ``u_max = 0.25``, so that a policy whose ``u_s`` is uniformly random
@@ -280,7 +285,8 @@ class ChunkedActionTransform(_HandActionTransform):
     """
 
     def __init__(self, tokenizer, delta_max: float = 0.1, u_max: float = 0.25, moving_average: float = 1.0,
-                 seed: int | None = None, device: str | torch.device | None = None, anchor: str = "qpos") -> None:
+                 seed: int | None = None, device: str | torch.device | None = None, anchor: str = "qpos",
+                 min_chunk_steps: int = 0) -> None:
         super().__init__(moving_average=moving_average)
         cfg = getattr(tokenizer, "config", None)
         if cfg is None or not hasattr(tokenizer, "decode_short"):
@@ -293,6 +299,9 @@ class ChunkedActionTransform(_HandActionTransform):
             raise InputError(f"u_max: expected a positive range, got {u_max}")
         if anchor not in ANCHORS:
             raise InputError(f"anchor: expected one of {list(ANCHORS)}, got {anchor!r}")
+        if not 0 <= int(min_chunk_steps) <= int(cfg.short_chunk_steps) or int(min_chunk_steps) != min_chunk_steps:
+            raise InputError(f"min_chunk_steps: expected an integer from 0 to the chunk's {cfg.short_chunk_steps} "
+                             f"steps, got {min_chunk_steps}")
         tokenizer.eval()
         tokenizer.requires_grad_(False)
         # not a submodule: the transform's state_dict holds its dynamic state only, never the tokenizer's weights
@@ -302,6 +311,7 @@ class ChunkedActionTransform(_HandActionTransform):
         self.delta_max = float(delta_max)
         self.u_max = float(u_max)
         self.anchor = anchor
+        self.min_chunk_steps = int(min_chunk_steps)
         self._decode_device = None if device is None else torch.device(device)
         self._gen = torch.Generator()
         self._gen.manual_seed(torch.initial_seed() if seed is None else int(seed))
@@ -380,6 +390,8 @@ class ChunkedActionTransform(_HandActionTransform):
         active = self._step_mask(tensordict, self.num_envs, self._device)
         select = self._x + u_s  # (N, K)
         trigger = select.max(dim=1).values > 1.0
+        if self.min_chunk_steps > 1:  # the chunk has played pos + 1 steps, this one included
+            trigger &= self._pos + 1 >= self.min_chunk_steps
         if active is not None:
             trigger &= active
             u_prev = torch.where(active[:, None], u, self._u_prev)

@@ -235,3 +235,18 @@ def test_a_run_prints_no_warnings(tmp_path):
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600, cwd=REPO)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "Warning" not in proc.stderr and "warn" not in proc.stderr, proc.stderr[-2000:]
+
+
+def test_the_gpu_preset_runs_a_batch_on_the_cpu(recipe, tmp_path, capsys):
+    """The paper-scale command was never run here (no GPU lent): its preset, shrunk through flags, still builds the
+    uniform-goal env, the three-layer networks and one PPO batch on the CPU."""
+    out = tmp_path / "gpu"
+    argv = ["--preset", "gpu", "--task", "cube_reorientation", "--device", "cpu", "--num-envs", "8",
+            "--total-frames", "256", "--set", "steps_per_batch=16", "--set", "max_episode_steps=20",
+            "--set", "eval_envs=2", "--set", "nthread=1", "--no-video", "--stop-after", "1",
+            "--output-dir", str(out)]
+    code, summary, _ = run(recipe, argv, capsys)
+    assert code == 0 and summary["frames"] == 128 and summary["stopped"]
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["hidden"] == [512, 256, 128] and cfg["num_minibatches"] == 8
+    assert cfg["env_kwargs"] == {"goals": "uniform"} and cfg["total_frames"] == 256

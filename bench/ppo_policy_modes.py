@@ -1,9 +1,9 @@
 """A trained PPO run's final policy, played deterministically and sampled; ONE JSON line per run.
 
 The recipe evaluates the deterministic actor (``ExplorationType.DETERMINISTIC``, as TorchRL's PPO examples do).
-For the chunked arm that is a different policy from the one PPO trained: a chunk starts only when
-``max(x_s + u_s) > 1``, and the deterministic ``u_s`` may never push ``x_s`` (drawn from U(0, 1)) over the
-threshold, while the sampled one does about once per 7-10 steps. This plays the newest checkpoint of each run
+For the chunked arm that may be a different policy from the one PPO trained: a chunk starts only when
+``max(x_s + u_s) > 1``, and the deterministic ``u_s`` might never push ``x_s`` (drawn from U(0, 1)) over the
+threshold, while sampled actions do (a uniformly random ``u_s`` about once per 10 steps). This plays the newest checkpoint of each run
 directory given (``recipes/ppo_chunked.py --output-dir DIR``) in the recipe's eval envs (its ``evaluate``: the
 training envs' normalisation statistics, frozen) two ways:
 
@@ -39,9 +39,8 @@ from bench.ppo import load_recipe  # noqa: E402
 
 def vecnorm_state(recipe, cfg, ckpt: dict) -> dict:
     """The training envs' normalisation statistics saved in a checkpoint (worker 0's with several workers)."""
-    prefix = f"transforms.{recipe._transform_names(cfg).index('StableVecNorm')}."
     state = ckpt["env"]["transform"] if "env" in ckpt else ckpt["collector"]["worker0"]["env_state_dict"]
-    return {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
+    return recipe.vecnorm_entries(cfg, state)
 
 
 def modes(recipe, run: Path, envs: int | None, samples: int) -> dict:

@@ -358,6 +358,13 @@ def vecnorm_of(env):
     raise RuntimeError("the env has no VecNormV2")
 
 
+def vecnorm_entries(cfg: PPOConfig, transforms_state: dict) -> dict:
+    """The ``StableVecNorm`` statistics out of a state_dict of :func:`make_env`'s transform stack (the env's
+    ``transform.state_dict()``, or a collector worker's ``env_state_dict``), as ``vecnorm_of(env).state_dict()``."""
+    prefix = f"transforms.{_transform_names(cfg).index('StableVecNorm')}."
+    return {k[len(prefix):]: v for k, v in transforms_state.items() if k.startswith(prefix)}
+
+
 # ====================================================================================================== models
 def make_models(env, cfg: PPOConfig):
     """A ``ProbabilisticActor`` (TanhNormal over the action spec's bounds, state-independent std) and a
@@ -689,9 +696,7 @@ def main(argv=None) -> int:
         if env is not None:
             return vecnorm_of(env).state_dict()
         # worker 0's statistics (each worker normalises its own envs), from its TransformedEnv's transform stack
-        worker = collector.state_dict()["worker0"]["env_state_dict"]
-        prefix = f"transforms.{_transform_names(cfg).index('StableVecNorm')}."
-        return {k[len(prefix):]: v for k, v in worker.items() if k.startswith(prefix)}
+        return vecnorm_entries(cfg, collector.state_dict()["worker0"]["env_state_dict"])
 
     def run_eval() -> dict:
         video = out / "videos" / f"eval_{frames:010d}.mp4" if cfg.video else None

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import importlib.util
 import json
-import sys
 from pathlib import Path
 
 BENCH = Path(__file__).resolve().parents[1] / "bench" / "ppo.py"
@@ -38,11 +37,10 @@ def test_exploration_bench_scores_the_untrained_policies(capsys):
 def test_policy_modes_replays_the_recipes_final_evaluation(tmp_path, capsys):
     """Deterministic mode of the newest checkpoint is the recipe's own last evaluation, to the float; the sampled
     chunked policy starts chunks."""
-    recipe_spec = importlib.util.spec_from_file_location("ppo_chunked_recipe", BENCH.parents[1] / "recipes"
-                                                         / "ppo_chunked.py")
-    recipe = importlib.util.module_from_spec(recipe_spec)
-    sys.modules[recipe_spec.name] = recipe
-    recipe_spec.loader.exec_module(recipe)
+    spec = importlib.util.spec_from_file_location("bench_ppo_policy_modes", BENCH.with_name("ppo_policy_modes.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    recipe = module.load_recipe()
     run = tmp_path / "run"
     argv = ["--task", "cube_reorientation", "--num-envs", "4", "--total-frames", "64", "--seed", "3",
             "--set", "steps_per_batch=8", "--set", "max_episode_steps=20", "--set", "eval_envs=2",
@@ -50,9 +48,6 @@ def test_policy_modes_replays_the_recipes_final_evaluation(tmp_path, capsys):
             "--output-dir", str(run)]
     assert recipe.main(argv) == 0
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    spec = importlib.util.spec_from_file_location("bench_ppo_policy_modes", BENCH.with_name("ppo_policy_modes.py"))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
     assert module.main([str(run), "--samples", "2"]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out["frames"] == 64 and out["chunks"] is True

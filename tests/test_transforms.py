@@ -324,6 +324,9 @@ def test_wrong_tokenizer_refused(tokenizer):
         ChunkedActionTransform(tokenizer, u_max=0.0)
     with pytest.raises(InputError, match="anchor"):
         ChunkedActionTransform(tokenizer, anchor="ctrl")
+    for bad in ("3", 2.5, -1, 11, None, True):
+        with pytest.raises(InputError, match="min_chunk_steps"):
+            ChunkedActionTransform(tokenizer, min_chunk_steps=bad)
     with pytest.raises(InputError, match="moving_average"):
         PlainActionTransform(moving_average=0.0)
 

@@ -299,7 +299,8 @@ class ChunkedActionTransform(_HandActionTransform):
             raise InputError(f"u_max: expected a positive range, got {u_max}")
         if anchor not in ANCHORS:
             raise InputError(f"anchor: expected one of {list(ANCHORS)}, got {anchor!r}")
-        if not 0 <= int(min_chunk_steps) <= int(cfg.short_chunk_steps) or int(min_chunk_steps) != min_chunk_steps:
+        if (isinstance(min_chunk_steps, bool) or not isinstance(min_chunk_steps, (int, float))
+                or not 0 <= min_chunk_steps <= int(cfg.short_chunk_steps) or int(min_chunk_steps) != min_chunk_steps):
             raise InputError(f"min_chunk_steps: expected an integer from 0 to the chunk's {cfg.short_chunk_steps} "
                              f"steps, got {min_chunk_steps}")
         tokenizer.eval()

@@ -27,6 +27,7 @@ from tqdm import tqdm
 from vqace.cli import main_wrapper, read_yaml_mapping
 from vqace.demo import DEFAULT_DATASET
 from vqace.errors import InputError
+from vqace.policies.vqace.data import CHUNK_FROM
 from vqace.policies.vqace.training import PRESETS, QUANTIZER_CHOICES, TrainConfig, train
 
 PROG = "train_tokenizer"
@@ -55,6 +56,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--codebook-per-token", action="store_true",
                    help="ema_vq: one 4-code codebook per token position instead of one shared (beyond the paper)")
     p.add_argument("--no-slowdown", action="store_true", help="switch off the 0.5-1x slow-down augmentation")
+    p.add_argument("--chunk-from", choices=CHUNK_FROM,
+                   help="target chunks from the dataset's action column (default; a glove dataset's action is the next "
+                        "state) or from the next states (a robot dataset whose action is a commanded target)")
     p.add_argument("--q-noise-std", type=float, help="q_t noise std in rad (0 switches it off)")
     p.add_argument("--val-fraction", type=float, help="share of episodes held out for validation")
     p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --output-dir")
@@ -73,7 +77,7 @@ def build_config(args: argparse.Namespace) -> TrainConfig:
              "lr_step_epochs": args.lr_step_epochs, "lr_gamma": args.lr_gamma, "device": args.device, "seed": args.seed,
              "eval_every": args.eval_every, "checkpoint_every": args.checkpoint_every, "log_every": args.log_every,
              "quantizer": args.quantizer, "q_noise_std": args.q_noise_std, "val_fraction": args.val_fraction,
-             "push_to_hub": args.push_to_hub}  # fmt: skip
+             "chunk_from": args.chunk_from, "push_to_hub": args.push_to_hub}  # fmt: skip
     fields.update({k: v for k, v in flags.items() if v is not None})
     if args.unconditional:
         fields["conditional"] = False

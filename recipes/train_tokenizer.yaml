@@ -20,3 +20,4 @@ slowdown: true      # random 0.5-1x slow-down of each chunk
 q_noise_std: 0.03   # Gaussian noise on q_t, radians
 quantizer: ema_vq
 conditional: true
+chunk_from: action  # target chunks: the action column (a glove dataset's is the next state); state: the next states

@@ -170,3 +170,35 @@ def test_hub_repo_id_loads_from_the_lerobot_cache(synthetic_dataset, tmp_path, m
     assert table.source == "someone/glove_faive" and table.episodes == [0, 1, 2, 3]
     with pytest.raises(InputError, match="nobody/absent"):
         load_frames("nobody/absent")
+
+
+def test_chunks_from_the_next_states_of_a_robot_dataset(tmp_path, synthetic_dataset, table):
+    """``chunk_from="state"``: a dataset whose action is a commanded target (not the next state) trains on its
+    next states, the glove convention; the stored action column is used otherwise."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    robot = tmp_path / "robot"
+    shutil.copytree(synthetic_dataset, robot)
+    files = sorted((robot / "data").rglob("*.parquet"))
+    assert files
+    for f in files:  # commanded targets 0.2 rad past the next state, as a hand pressing on an object
+        t = pq.read_table(f)
+        col = t.column(K.ACTION).to_pylist()
+        field = t.schema.field(K.ACTION)
+        t = t.set_column(t.schema.get_field_index(K.ACTION), field,
+                         pa.array([[v + 0.2 for v in row] for row in col], type=field.type))
+        pq.write_table(t, f)
+    stored = load_frames(robot)
+    torch.testing.assert_close(stored.action, table.action + 0.2)
+    nxt = load_frames(robot, chunk_from="state")
+    torch.testing.assert_close(nxt.state, table.state)
+    inner = torch.ones(nxt.num_frames, dtype=torch.bool)
+    inner[[nxt.ep_to[e] - 1 for e in nxt.episodes]] = False
+    torch.testing.assert_close(nxt.action[inner], table.action[inner])  # the synthetic writer's: the next state
+    for e in nxt.episodes:
+        s, end = nxt.ep_from[e], nxt.ep_to[e]
+        torch.testing.assert_close(nxt.action[s : end - 1], nxt.state[s + 1 : end])
+        torch.testing.assert_close(nxt.action[end - 1], nxt.state[end - 1])
+    with pytest.raises(InputError, match="chunk_from"):
+        load_frames(robot, chunk_from="ctrl")

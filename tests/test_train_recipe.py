@@ -136,6 +136,9 @@ def test_bad_inputs_are_one_line_errors(synthetic_dataset, tmp_path, capsys):
         TrainConfig.from_dict({"stepz": 3})
     with pytest.raises(InputError, match="n_layerz"):
         TrainConfig(model={"n_layerz": 2})
+    with pytest.raises(InputError, match="TrainConfig.chunk_from"):
+        TrainConfig(chunk_from="ctrl")
+    assert train_tokenizer.build_config(train_tokenizer.parse_args(["--chunk-from", "state"])).chunk_from == "state"
     if not torch.cuda.is_available():
         with pytest.raises(InputError, match="no CUDA device"):
             train(TrainConfig(dataset=str(synthetic_dataset), device="cuda", preset="tiny"))

@@ -74,12 +74,21 @@ def _is_local(dataset: str | Path) -> bool:
     return Path(dataset).expanduser().is_dir()
 
 
-def load_frames(dataset: str | Path) -> FrameTable:
+#: Where a window's target chunk comes from (:func:`load_frames`): ``"action"``, the dataset's ``action`` column (a
+#: glove dataset's action is the next state); ``"state"``, the next states ``observation.state[t + 1 ...]``, for a
+#: robot dataset whose ``action`` is a commanded target (LeRobot's convention; a planner's executed runs).
+CHUNK_FROM = ("action", "state")
+
+
+def load_frames(dataset: str | Path, chunk_from: str = "action") -> FrameTable:
     """Read ``observation.state``, ``action`` and ``episode_index`` of a LeRobot dataset into tensors, once.
 
     Args:
         dataset: a local dataset root (a folder holding ``meta/info.json``) or a hub repo id (``user/name``;
             downloaded, or taken from the LeRobot cache when ``HF_HUB_OFFLINE=1``).
+        chunk_from: ``"action"``: the table's ``action`` is the dataset's; ``"state"``: it is the next state
+            inside each episode (``action[t] = state[t + 1]``, the last frame's repeated), as a glove dataset
+            writes it (:data:`CHUNK_FROM`).
 
     Returns:
         The :class:`FrameTable`, frames sorted by (episode, frame).
@@ -131,6 +140,8 @@ def load_frames(dataset: str | Path) -> FrameTable:
     frame = np.asarray(cols[K.FRAME_INDEX], dtype=np.int64).reshape(-1)
     if len(ep) == 0:
         raise InputError(f"{source}: the dataset has no frames")
+    if chunk_from not in CHUNK_FROM:
+        raise InputError(f"chunk_from: expected one of {list(CHUNK_FROM)}, got {chunk_from!r}")
     order = np.lexsort((frame, ep))
     if not np.array_equal(order, np.arange(len(ep))):
         state, action, ep, frame = state[order], action[order], ep[order], frame[order]
@@ -143,6 +154,10 @@ def load_frames(dataset: str | Path) -> FrameTable:
         f = frame[ep_from[int(e)] : ep_to[int(e)]]
         if not np.array_equal(f, np.arange(len(f))):
             raise InputError(f"{source}: episode {int(e)} has missing or repeated frame_index values")
+    if chunk_from == "state":
+        action = state.copy()
+        last = np.append(ep[1:] != ep[:-1], True)  # the last frame of each episode keeps its own state
+        action[:-1][~last[:-1]] = state[1:][~last[:-1]]
     table = FrameTable(
         state=torch.from_numpy(np.ascontiguousarray(state)),
         action=torch.from_numpy(np.ascontiguousarray(action)),

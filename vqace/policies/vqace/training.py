@@ -48,6 +48,7 @@ from vqace.errors import InputError, reject_unknown_fields
 from vqace.hand import joints as J
 from vqace.policies.vqace.configuration_vqace import VQACEConfig
 from vqace.policies.vqace.data import (
+    CHUNK_FROM,
     Augmentation,
     ChunkWindows,
     FrameTable,
@@ -111,6 +112,8 @@ class TrainConfig:
         val_fraction / split_seed: share of episodes held out, and the seed of that split.
         slowdown / q_noise_std: the paper's augmentation switches.
         quantizer / conditional: the model variant (ablations: conditional=False, quantizer="vae").
+        chunk_from: "action" (the dataset's action column; a glove dataset's is the next state) or "state" (the
+            next states, for a robot dataset whose action is a commanded target, e.g. a planner's executed runs).
         model: extra :class:`VQACEConfig` fields over the preset's (e.g. {"codebook_size": 8}).
         resume: continue from the newest checkpoint in ``output_dir``.
         push_to_hub: hub repo id to upload the final model to.
@@ -137,6 +140,7 @@ class TrainConfig:
     q_noise_std: float = 0.03
     quantizer: str = "ema_vq"
     conditional: bool = True
+    chunk_from: str = "action"
     model: dict[str, Any] = field(default_factory=dict)
     resume: bool = False
     push_to_hub: str | None = None
@@ -165,6 +169,8 @@ class TrainConfig:
                 f"TrainConfig.quantizer: must be one of {list(QUANTIZER_CHOICES)} (got {self.quantizer!r})")
         if self.q_noise_std < 0:
             raise InputError(f"TrainConfig.q_noise_std: must be >= 0 (got {self.q_noise_std!r})")
+        if self.chunk_from not in CHUNK_FROM:
+            raise InputError(f"TrainConfig.chunk_from: must be one of {list(CHUNK_FROM)} (got {self.chunk_from!r})")
         if not isinstance(self.model, dict):
             raise InputError(f"TrainConfig.model: must be a mapping of VQACEConfig fields (got {self.model!r})")
         self.lr = float(self.lr)
@@ -472,7 +478,7 @@ def load_resume_state(ckpt: Path) -> dict[str, Any]:
 def _setup_data(cfg: TrainConfig, table: FrameTable | None, split: dict[str, list[int]] | None,
                 state: dict[str, Any] | None) -> _Data:  # fmt: skip
     """Stage 1, setup and split: the columns once, the split by episode (a resumed run keeps its own), windows."""
-    table = table if table is not None else load_frames(cfg.dataset)
+    table = table if table is not None else load_frames(cfg.dataset, chunk_from=cfg.chunk_from)
     if state is not None:
         split = state["split"]
     if split is None:

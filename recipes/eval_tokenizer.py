@@ -39,7 +39,7 @@ from vqace.errors import CompatibilityError, InputError
 from vqace.hand import joints as J
 from vqace.policies.baselines import DCTCodec, HoldCodec, KMeansCodec, PCACodec
 from vqace.policies.vqace import VQACETokenizer
-from vqace.policies.vqace.data import ChunkWindows, load_frames, split_episodes
+from vqace.policies.vqace.data import CHUNK_FROM, ChunkWindows, load_frames, split_episodes
 from vqace.policies.vqace.reference import split_by_sources
 from vqace.policies.vqace.training import PRESETS, TrainConfig, chunk_errors, train
 
@@ -73,6 +73,8 @@ def parse_args(argv):
     p.add_argument("--val-sources", nargs="+", metavar="FILE",
                    help="validation episodes = those converted from these file names (meta/vqace.json)")
     p.add_argument("--split-seed", type=int, default=0)
+    p.add_argument("--chunk-from", choices=CHUNK_FROM, default="action",
+                   help="target chunks from the action column or the next states (recipes/train_tokenizer.py's flag)")
     p.add_argument("--val-fraction", type=float, default=0.25)
     p.add_argument("--bits", type=int, default=10, help="bits per chunk of the PCA / DCT baselines")
     p.add_argument("--kmeans-centroids", type=int, default=1024)
@@ -104,12 +106,14 @@ class TokenizerCodec:
                 f"d_model {c.d_model}")
 
 
+def checkpoint_record(path: str) -> dict:
+    """The ``training.json`` a trained model folder carries (empty when it has none)."""
+    record = Path(path) / "training.json"
+    return json.loads(record.read_text()) if record.is_file() else {}
+
+
 def checkpoint_split(path: str) -> dict | None:
-    model_dir = Path(path)
-    record = model_dir / "training.json"
-    if not record.is_file():
-        return None
-    return json.loads(record.read_text()).get("split")
+    return checkpoint_record(path).get("split")
 
 
 def resolve_split(args, table) -> tuple[dict, str]:
@@ -126,12 +130,16 @@ def resolve_split(args, table) -> tuple[dict, str]:
     return {"train": train_eps, "val": val_eps}, f"episode split, seed {args.split_seed}"
 
 
-def load_variant(path: str, split: dict, table) -> VQACETokenizer:
+def load_variant(path: str, split: dict, table, chunk_from: str = "action") -> VQACETokenizer:
     model = VQACETokenizer.from_pretrained(path, expected_joint_names=list(J.JOINT_NAMES))
     own = checkpoint_split(path)
     if own is not None and (sorted(own["train"]), sorted(own["val"])) != (split["train"], split["val"]):
         raise CompatibilityError(f"{path}: trained on split {own}, but this evaluation uses {split}: "
                                  "every codec must be scored on the same held-out episodes")
+    trained_from = checkpoint_record(path).get("train_config", {}).get("chunk_from", "action")
+    if trained_from != chunk_from:
+        raise CompatibilityError(f"{path}: trained with chunk_from={trained_from!r}, but this evaluation scores "
+                                 f"chunks from {chunk_from!r}: give --chunk-from {trained_from}")
     model.check_compatible(J.JOINT_NAMES, fps=table.fps, where=table.source)
     return model
 
@@ -213,7 +221,7 @@ def _aggregate(per_seed: list[dict], seeds: list[int]) -> dict:
 def main(argv=None) -> int:
     args = parse_args(argv)
     t0 = time.perf_counter()
-    table = load_frames(args.dataset)
+    table = load_frames(args.dataset, chunk_from=args.chunk_from)
     split, split_note = resolve_split(args, table)
     train_w, val_w = ChunkWindows(table, split["train"]), ChunkWindows(table, split["val"])
     if len(val_w) == 0 or len(train_w) < 2:
@@ -237,13 +245,14 @@ def main(argv=None) -> int:
             fields, flag = VARIANTS[name]
             path = getattr(args, flag)
             if path:
-                model = load_variant(path, split, table)
+                model = load_variant(path, split, table, args.chunk_from)
             else:
                 slug = name.lower().replace(" + ", "_").replace(" ", "_")
                 slug = slug.replace("(", "").replace(")", "").replace("-", "")
                 slug = slug if len(seeds) == 1 else f"{slug}_s{seed}"
                 cfg = TrainConfig(dataset=table.source, output_dir=str(out / "models" / slug), preset=args.preset,
-                                  steps=args.steps, device=args.device, seed=seed, checkpoint_every=0, **fields)
+                                  steps=args.steps, device=args.device, seed=seed, checkpoint_every=0,
+                                  chunk_from=args.chunk_from, **fields)
                 model = train(cfg, split=split, table=table).model.cpu()
             codecs[name] = TokenizerCodec(name, model)
         baselines = [KMeansCodec(args.kmeans_centroids, seed=seed), PCACodec(args.bits, seed=seed),

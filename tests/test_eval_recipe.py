@@ -61,7 +61,7 @@ def test_eval_trains_variants_and_compares_at_equal_bits(synthetic_dataset, tmp_
     assert "val L1 (rad)" in capsys.readouterr().out
 
 
-def test_eval_reuses_a_checkpoint_and_its_split(synthetic_dataset, tmp_path):
+def test_eval_reuses_a_checkpoint_and_its_split(synthetic_dataset, tmp_path, capsys):
     """A checkpoint trained on split S makes the evaluation use S; one trained on another split is refused."""
     split = {"train": [0, 1, 2], "val": [3]}
     run = train(TrainConfig(dataset=str(synthetic_dataset), output_dir=str(tmp_path / "m"), preset="tiny", steps=5),
@@ -80,6 +80,12 @@ def test_eval_reuses_a_checkpoint_and_its_split(synthetic_dataset, tmp_path):
                               str(run.model_dir), "--vae-checkpoint", str(other.model_dir), "--skip-variants",
                               "VQ-ACE unconditional", "VQ-ACE per-token codebooks"])
     assert rc == 2  # a variant scored on other held-out episodes would not be comparable
+    # a checkpoint trained on the action column is not scored on next-state chunks (nor the other way round)
+    rc = eval_tokenizer.main(["--dataset", str(synthetic_dataset), "--output-dir", str(tmp_path / "e2"),
+                              "--checkpoint", str(run.model_dir), "--chunk-from", "state", "--skip-variants",
+                              "VQ-ACE unconditional", "VQ-ACE per-token codebooks", "VQ-ACE continuous (VAE)",
+                              "VQ-ACE causal + residual"])
+    assert rc == 2 and "--chunk-from action" in capsys.readouterr().err
 
 
 def test_eval_over_seeds_on_named_held_out_files(synthetic_dataset, tmp_path):

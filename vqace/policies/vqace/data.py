@@ -99,6 +99,8 @@ def load_frames(dataset: str | Path, chunk_from: str = "action") -> FrameTable:
     """
     from vqace.data._lerobot import lerobot_dataset_cls
 
+    if chunk_from not in CHUNK_FROM:
+        raise InputError(f"chunk_from: expected one of {list(CHUNK_FROM)}, got {chunk_from!r}")
     LeRobotDataset = lerobot_dataset_cls()
     source = str(dataset)
     looks_local = source.startswith(("/", ".", "~")) or source.count("/") != 1 or Path(source).exists()
@@ -140,8 +142,6 @@ def load_frames(dataset: str | Path, chunk_from: str = "action") -> FrameTable:
     frame = np.asarray(cols[K.FRAME_INDEX], dtype=np.int64).reshape(-1)
     if len(ep) == 0:
         raise InputError(f"{source}: the dataset has no frames")
-    if chunk_from not in CHUNK_FROM:
-        raise InputError(f"chunk_from: expected one of {list(CHUNK_FROM)}, got {chunk_from!r}")
     order = np.lexsort((frame, ep))
     if not np.array_equal(order, np.arange(len(ep))):
         state, action, ep, frame = state[order], action[order], ep[order], frame[order]

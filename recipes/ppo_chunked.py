@@ -804,6 +804,32 @@ def read_scalar(run: Path, name: str) -> tuple[np.ndarray, np.ndarray]:
     return steps, np.array([rows[s] for s in steps])
 
 
+def tokenizer_label(tokenizer: str | None) -> str:
+    """A short name for a run's tokenizer: ``None`` (the default REFERENCE) -> "", a folder -> its name (the folder
+    above a ``model/`` folder)."""
+    if not tokenizer:
+        return ""
+    path = Path(tokenizer)
+    return path.parent.name if path.name == "model" and path.parent.name else path.name
+
+
+def plot_groups(configs: dict) -> list[tuple[str, list, str]]:
+    """The runs' curve groups as (label, runs, colour): chunked over the default tokenizer, chunked over each other
+    tokenizer (in the order first seen), then plain."""
+    extra = ["tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:olive"]
+    groups = []
+    chunked = [r for r, c in configs.items() if c["chunks"]]
+    names = dict.fromkeys(tokenizer_label(configs[r].get("tokenizer")) for r in chunked)
+    for name in sorted(names, key=lambda n: n != ""):  # the default tokenizer first
+        runs = [r for r in chunked if tokenizer_label(configs[r].get("tokenizer")) == name]
+        colour = extra[(len(groups) - ("" in names)) % len(extra)] if name else "tab:blue"
+        groups.append(("VQ-ACE chunked PPO" + (f" over {name}" if name else ""), runs, colour))
+    plain = [r for r, c in configs.items() if not c["chunks"]]
+    if plain:
+        groups.append(("plain PPO", plain, "tab:orange"))
+    return groups
+
+
 def plot_runs(runs: list[Path], out: Path | None) -> int:
     """Mean and std over seeds of the eval curves, chunked vs plain, against frames; one PNG per call. The return
     is drawn against each run's own hold-still return (the same eval envs), which takes out how hard its goals are."""
@@ -826,10 +852,7 @@ def plot_runs(runs: list[Path], out: Path | None) -> int:
     out = out or Path("docs/img") / f"ppo_{task}.png"
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
     summary = {}
-    for chunks, label, colour in ((True, "VQ-ACE chunked PPO", "tab:blue"), (False, "plain PPO", "tab:orange")):
-        group = [r for r, c in configs.items() if c["chunks"] == chunks]
-        if not group:
-            continue
+    for label, group, colour in plot_groups(configs):
         summary[label] = {"runs": len(group), "seeds": sorted(configs[r]["seed"] for r in group)}
         for ax, name in zip(axes, ("return", metric)):
             curves = [read_scalar(r, f"eval/{name}") for r in group]

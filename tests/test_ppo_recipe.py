@@ -139,6 +139,18 @@ def test_resume_without_a_run_and_a_used_folder_fail_clearly(recipe, tmp_path, c
     assert code == 2 and "--resume" in err
 
 
+def test_plot_groups_chunked_runs_by_tokenizer(recipe):
+    configs = {"ref": {"chunks": True, "tokenizer": None}, "plain": {"chunks": False, "tokenizer": None},
+               "mine0": {"chunks": True, "tokenizer": "outputs/demos/tok_state/model"},
+               "mine1": {"chunks": True, "tokenizer": "elsewhere/tok_state/model"},
+               "unc": {"chunks": True, "tokenizer": "vqace/policies/vqace/reference/vqace-small-unconditional"}}
+    groups = recipe.plot_groups(configs)
+    assert [(label, runs) for label, runs, _ in groups] == [
+        ("VQ-ACE chunked PPO", ["ref"]), ("VQ-ACE chunked PPO over tok_state", ["mine0", "mine1"]),
+        ("VQ-ACE chunked PPO over vqace-small-unconditional", ["unc"]), ("plain PPO", ["plain"])]
+    assert len({colour for _, _, colour in groups}) == 4
+
+
 @pytest.mark.slow  # four tiny runs: about 40 s here
 def test_plot_draws_mean_and_std_over_seeds(recipe, tmp_path, capsys):
     runs = []

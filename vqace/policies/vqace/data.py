@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from vqace import keys as K
-from vqace.data.lerobot_writer import read_compat_record
+from vqace.data.lerobot_writer import next_state_actions, read_compat_record
 from vqace.errors import CompatibilityError, InputError
 from vqace.hand import joints as J
 
@@ -154,10 +154,8 @@ def load_frames(dataset: str | Path, chunk_from: str = "action") -> FrameTable:
         f = frame[ep_from[int(e)] : ep_to[int(e)]]
         if not np.array_equal(f, np.arange(len(f))):
             raise InputError(f"{source}: episode {int(e)} has missing or repeated frame_index values")
-    if chunk_from == "state":
-        action = state.copy()
-        last = np.append(ep[1:] != ep[:-1], True)  # the last frame of each episode keeps its own state
-        action[:-1][~last[:-1]] = state[1:][~last[:-1]]
+    if chunk_from == "state":  # the glove writer's actions, episode by episode (frames are sorted by episode)
+        action = np.concatenate([next_state_actions(state[ep_from[int(e)] : ep_to[int(e)]]) for e in episodes])
     table = FrameTable(
         state=torch.from_numpy(np.ascontiguousarray(state)),
         action=torch.from_numpy(np.ascontiguousarray(action)),

@@ -132,11 +132,12 @@ def resolve_split(args, table) -> tuple[dict, str]:
 
 def load_variant(path: str, split: dict, table, chunk_from: str = "action") -> VQACETokenizer:
     model = VQACETokenizer.from_pretrained(path, expected_joint_names=list(J.JOINT_NAMES))
-    own = checkpoint_split(path)
+    record = checkpoint_record(path)
+    own = record.get("split")
     if own is not None and (sorted(own["train"]), sorted(own["val"])) != (split["train"], split["val"]):
         raise CompatibilityError(f"{path}: trained on split {own}, but this evaluation uses {split}: "
                                  "every codec must be scored on the same held-out episodes")
-    trained_from = checkpoint_record(path).get("train_config", {}).get("chunk_from", "action")
+    trained_from = record.get("train_config", {}).get("chunk_from", "action")
     if trained_from != chunk_from:
         raise CompatibilityError(f"{path}: trained with chunk_from={trained_from!r}, but this evaluation scores "
                                  f"chunks from {chunk_from!r}: give --chunk-from {trained_from}")

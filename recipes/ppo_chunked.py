@@ -817,13 +817,15 @@ def plot_groups(configs: dict) -> list[tuple[str, list, str]]:
     """The runs' curve groups as (label, runs, colour): chunked over the default tokenizer, chunked over each other
     tokenizer (in the order first seen), then plain."""
     extra = ["tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:olive"]
+    by_tokenizer: dict[str, list] = {}
+    for run, c in configs.items():
+        if c["chunks"]:
+            by_tokenizer.setdefault(tokenizer_label(c.get("tokenizer")), []).append(run)
     groups = []
-    chunked = [r for r, c in configs.items() if c["chunks"]]
-    names = dict.fromkeys(tokenizer_label(configs[r].get("tokenizer")) for r in chunked)
-    for name in sorted(names, key=lambda n: n != ""):  # the default tokenizer first
-        runs = [r for r in chunked if tokenizer_label(configs[r].get("tokenizer")) == name]
-        colour = extra[(len(groups) - ("" in names)) % len(extra)] if name else "tab:blue"
-        groups.append(("VQ-ACE chunked PPO" + (f" over {name}" if name else ""), runs, colour))
+    if "" in by_tokenizer:
+        groups.append(("VQ-ACE chunked PPO", by_tokenizer.pop(""), "tab:blue"))
+    for i, (name, runs) in enumerate(by_tokenizer.items()):
+        groups.append((f"VQ-ACE chunked PPO over {name}", runs, extra[i % len(extra)]))
     plain = [r for r, c in configs.items() if not c["chunks"]]
     if plain:
         groups.append(("plain PPO", plain, "tab:orange"))
